@@ -1,0 +1,263 @@
+"""Tracker outputs: dtypes, enums and the CSV file contracts.
+
+Three record kinds leave the tracker:
+
+* **samples** (:data:`SAMPLE_DTYPE`) - one row per live track per sample tick
+  (every ``sample_us`` of event time); the rows of ``tracks.csv``;
+* **lifecycle** (:data:`LIFECYCLE_DTYPE`) - one row per create / promote / delete, with its
+  :class:`Reason`; the rows of the ``--lifecycle`` file;
+* **patch requests** (:data:`PATCH_REQUEST_DTYPE` plus a ``(n, 28, 28)`` float32 patch array) -
+  asking a verdict source to classify a track's intensity patch.
+
+``tracks.csv`` contract (read by ``aemot eval`` and other tools)::
+
+    t_us,track_id,status,x,y,vx,vy,lambda1,lambda2,theta,n_events,q,dx,dy,var_x,var_y,event_rate_hz
+
+``status`` is ``valid`` or ``candidate``; x, y in pixels (x = column, y = row); v in px/s;
+lambda1/lambda2 are the 1-sigma semi-axes in px; theta in rad in [0, pi) with
+lambda1 >= lambda2 (canonical orientation); n_events = events given to the track so far.
+The first 11 columns are the stable contract; the rest may grow.
+
+Lifecycle file contract::
+
+    t_us,track_id,event,reason,x,y,n_events
+
+``event`` is ``create``, ``promote`` or ``delete``; ``reason`` is a :class:`Reason` name in
+lower case.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from enum import IntEnum
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+PATCH_SIZE = 28
+
+
+class TrackStatus(IntEnum):
+    """Slot status in the track bank."""
+
+    EMPTY = 0
+    CANDIDATE = 1
+    VALID = 2
+
+
+class LifecycleKind(IntEnum):
+    CREATE = 1
+    PROMOTE = 2
+    DELETE = 3
+
+
+class Reason(IntEnum):
+    """Why a lifecycle event happened."""
+
+    DETECTED = 1            # create: the SAE/flow-field detector fired
+    CLASSIFIER_ACCEPT = 2   # promote: the verdict buffer is full and all positive
+    RULE_ACCEPT = 3         # promote: the paper's without-classifier rule
+    OUT_OF_FRAME = 4        # delete: the centre left the sensor (1 px margin)
+    TIMEOUT = 5             # delete: no event for the fixed timeout
+    RATE_TIMEOUT = 6        # delete: no event for k times the track's mean inter-event time
+    DEGENERATE_SHAPE = 7    # delete: lambda ratio above the limit
+    CLASSIFIER_REJECT = 8   # delete: the verdict buffer rejects the track
+    NUMERIC = 9             # delete: non-finite state or covariance
+    SEEDED = 10             # create: seeded by the user (no detector)
+
+
+SAMPLE_DTYPE = np.dtype(
+    [
+        ("t_us", "<i8"),
+        ("track_id", "<i8"),
+        ("status", "i1"),
+        ("x", "<f8"),
+        ("y", "<f8"),
+        ("vx", "<f8"),
+        ("vy", "<f8"),
+        ("lambda1", "<f8"),
+        ("lambda2", "<f8"),
+        ("theta", "<f8"),
+        ("n_events", "<i8"),
+        ("q", "<f8"),
+        ("dx", "<f8"),
+        ("dy", "<f8"),
+        ("var_x", "<f8"),
+        ("var_y", "<f8"),
+        ("event_rate_hz", "<f8"),
+    ]
+)
+
+LIFECYCLE_DTYPE = np.dtype(
+    [
+        ("t_us", "<i8"),
+        ("track_id", "<i8"),
+        ("kind", "i1"),
+        ("reason", "i1"),
+        ("x", "<f8"),
+        ("y", "<f8"),
+        ("n_events", "<i8"),
+    ]
+)
+
+PATCH_REQUEST_DTYPE = np.dtype(
+    [
+        ("track_id", "<i8"),
+        ("t_us", "<i8"),          # time of the event that completed the batch
+        ("event_index", "<i8"),   # global index (0-based, over the whole stream) of that event
+        ("n_events", "<i8"),      # events given to the track so far
+        ("seq", "<i8"),           # per-track request number, 0, 1, 2, ...
+        ("status", "i1"),         # TrackStatus at request time
+    ]
+)
+
+TRACK_COLUMNS = [
+    "t_us", "track_id", "status", "x", "y", "vx", "vy", "lambda1", "lambda2", "theta",
+    "n_events", "q", "dx", "dy", "var_x", "var_y", "event_rate_hz",
+]
+CONTRACT_COLUMNS = TRACK_COLUMNS[:11]
+LIFECYCLE_COLUMNS = ["t_us", "track_id", "event", "reason", "x", "y", "n_events"]
+
+_STATUS_NAME = {int(TrackStatus.CANDIDATE): "candidate", int(TrackStatus.VALID): "valid"}
+_STATUS_CODE = {"candidate": int(TrackStatus.CANDIDATE), "valid": int(TrackStatus.VALID)}
+_KIND_NAME = {int(k): k.name.lower() for k in LifecycleKind}
+_REASON_NAME = {int(r): r.name.lower() for r in Reason}
+
+
+def _fmt_float(values: np.ndarray, decimals: int) -> list[str]:
+    return np.char.mod(f"%.{decimals}f", values).tolist()
+
+
+def format_samples(samples: np.ndarray, valid_only: bool = False) -> str:
+    """Format sample rows as CSV text (no header), deterministic to the byte."""
+    if valid_only:
+        samples = samples[samples["status"] == TrackStatus.VALID]
+    if samples.shape[0] == 0:
+        return ""
+    cols = [
+        samples["t_us"].astype(str).tolist(),
+        samples["track_id"].astype(str).tolist(),
+        [_STATUS_NAME.get(int(s), "unknown") for s in samples["status"]],
+    ]
+    for name, dec in (("x", 3), ("y", 3), ("vx", 2), ("vy", 2), ("lambda1", 3),
+                      ("lambda2", 3), ("theta", 4)):
+        cols.append(_fmt_float(samples[name], dec))
+    cols.append(samples["n_events"].astype(str).tolist())
+    for name, dec in (("q", 4), ("dx", 3), ("dy", 3), ("var_x", 4), ("var_y", 4),
+                      ("event_rate_hz", 1)):
+        cols.append(_fmt_float(samples[name], dec))
+    return "".join(",".join(row) + "\n" for row in zip(*cols))
+
+
+def format_lifecycle(rows: np.ndarray) -> str:
+    """Format lifecycle rows as CSV text (no header)."""
+    out = io.StringIO()
+    for r in rows:
+        out.write(
+            f"{int(r['t_us'])},{int(r['track_id'])},{_KIND_NAME.get(int(r['kind']), '?')},"
+            f"{_REASON_NAME.get(int(r['reason']), '?')},{r['x']:.3f},{r['y']:.3f},"
+            f"{int(r['n_events'])}\n"
+        )
+    return out.getvalue()
+
+
+class TrackCsvWriter:
+    """Append-only writer of the ``tracks.csv`` contract, flushing after each write."""
+
+    def __init__(self, path: str | Path | TextIO, valid_only: bool = False) -> None:
+        self._own = not hasattr(path, "write")
+        self._fh: TextIO = open(path, "w", newline="", encoding="utf-8") if self._own else path  # type: ignore[assignment]
+        self.valid_only = valid_only
+        self.rows = 0
+        self._fh.write(",".join(TRACK_COLUMNS) + "\n")
+
+    def write(self, samples: np.ndarray) -> None:
+        text = format_samples(samples, self.valid_only)
+        if text:
+            self._fh.write(text)
+            self.rows += text.count("\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.flush()
+        if self._own:
+            self._fh.close()
+
+    def __enter__(self) -> "TrackCsvWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LifecycleCsvWriter:
+    """Append-only writer of the lifecycle file contract."""
+
+    def __init__(self, path: str | Path | TextIO) -> None:
+        self._own = not hasattr(path, "write")
+        self._fh: TextIO = open(path, "w", newline="", encoding="utf-8") if self._own else path  # type: ignore[assignment]
+        self.rows = 0
+        self._fh.write(",".join(LIFECYCLE_COLUMNS) + "\n")
+
+    def write(self, rows: np.ndarray) -> None:
+        if rows.shape[0]:
+            self._fh.write(format_lifecycle(rows))
+            self.rows += rows.shape[0]
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.flush()
+        if self._own:
+            self._fh.close()
+
+    def __enter__(self) -> "LifecycleCsvWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_tracks_csv(path: str | Path) -> np.ndarray:
+    """Read a ``tracks.csv`` (contract columns required, extra columns optional).
+
+    Returns a :data:`SAMPLE_DTYPE` array; missing optional columns are NaN / 0.
+    Raises :class:`aemot_core.errors.InputError` naming the file, line and problem.
+    """
+    from aemot_core.errors import InputError
+
+    path = Path(path)
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise InputError(f"{path}: empty file; expected a header line "
+                             f"{','.join(CONTRACT_COLUMNS)}") from None
+        header = [h.strip() for h in header]
+        missing = [c for c in CONTRACT_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}: header lacks column(s) {missing}; the tracks.csv "
+                             f"contract needs {','.join(CONTRACT_COLUMNS)}")
+        idx = {name: header.index(name) for name in TRACK_COLUMNS if name in header}
+        rows = list(reader)
+    out = np.zeros(len(rows), dtype=SAMPLE_DTYPE)
+    for name in TRACK_COLUMNS:
+        if name not in idx and out.dtype[name].kind == "f":
+            out[name] = np.nan
+    for i, row in enumerate(rows):
+        try:
+            for name, j in idx.items():
+                v = row[j]
+                if name == "status":
+                    if v not in _STATUS_CODE:
+                        raise ValueError(f"status {v!r} is not 'valid' or 'candidate'")
+                    out[i]["status"] = _STATUS_CODE[v]
+                elif out.dtype[name].kind == "i":
+                    out[i][name] = int(v)
+                else:
+                    out[i][name] = float(v)
+        except (ValueError, IndexError) as e:
+            raise InputError(f"{path}: line {i + 2}: {e}") from e
+    return out
