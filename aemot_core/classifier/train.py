@@ -202,7 +202,7 @@ def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
     if rule in ("youden", "accuracy"):
         score = tpr - fpr
         best = np.flatnonzero(score >= score.max() - 1e-12)
-        return float(np.median(cand[best]))
+        return float(cand[best[best.size // 2]])  # a maximiser, in the middle of the ties
     precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 0.0)
     ok = np.flatnonzero(precision >= 0.9)
     return float(cand[ok[0]]) if ok.size else float(cand[-1])
