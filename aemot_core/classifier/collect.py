@@ -1,0 +1,366 @@
+"""Patch datasets from labelled scenes: run the tracker, keep the patches it asks to validate.
+
+A *labelled scene* is a folder with ``events.npy`` (:data:`~aemot_core.events.EVENT_DTYPE`)
+and ``labels.npy`` (int, one per event, 0 = background, > 0 object id; negative values count
+as background), as written by ``aemot simulate`` (plus ``meta.json`` with ``width`` /
+``height``); or any event file read by :func:`aemot_core.io.read_events` with a separate
+per-event label array.
+
+The tracker runs in classifier mode with ``output.record_assignments`` on. Events are fed in
+blocks of ``verdict_delay_events``; after each block the block's patch requests are labelled by
+:func:`~aemot_core.classifier.dataset.label_windows` (events the track absorbed since its
+previous request) and answered by the chosen *verdict source*, which decides which candidates
+get promoted and hence which patches the tracker sends later:
+
+``oracle`` (default)
+    a perfect classifier from the labels: probability 1 for a request labelled positive,
+    0 for negative and ambiguous ones. The patches then follow the distribution the tracker produces with a good
+    classifier (young candidates, promoted tracks, and rejected clutter).
+``model``
+    an existing ONNX model (hard-negative mining with the current default, say).
+``accept`` / ``none``
+    every request accepted / no verdicts at all (candidates never promoted).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import numpy as np
+
+from aemot_core.classifier.dataset import (
+    DATASET_FORMAT,
+    DATASET_VERSION,
+    SAMPLE_META_DTYPE,
+    LabelRule,
+    PatchDataset,
+    _now_iso,
+    label_windows,
+)
+from aemot_core.errors import FormatError, InputError
+from aemot_core.outputs import PATCH_SIZE
+
+logger = logging.getLogger(__name__)
+
+VerdictSource = Literal["oracle", "model", "accept", "none"]
+VERDICT_SOURCES = ("oracle", "model", "accept", "none")
+
+
+@dataclass(frozen=True)
+class LabelledScene:
+    """Events with per-event labels and the sensor size.
+
+    Attributes
+    ----------
+    events : numpy.ndarray
+        EVENT_DTYPE ``(n,)``, sorted by time.
+    labels : numpy.ndarray
+        int64 ``(n,)``.
+    width, height : int
+        Sensor size (px).
+    name : str
+        Short name for the provenance.
+    info : dict
+        JSON-serialisable provenance (path, hashes, the scene's ``meta.json``...).
+    """
+
+    events: np.ndarray
+    labels: np.ndarray
+    width: int
+    height: int
+    name: str
+    info: dict
+
+
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_labelled_scene(
+    path: str | Path,
+    labels_path: str | Path | None = None,
+    width: int | None = None,
+    height: int | None = None,
+) -> LabelledScene:
+    """Load a labelled scene folder, or an event file plus a label file.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A scene folder (``events.npy``, ``labels.npy``, optional ``meta.json``) or an event
+        file in any format :func:`aemot_core.io.read_events` reads.
+    labels_path : str or pathlib.Path, optional
+        ``.npy`` of per-event labels; required when ``path`` is a file.
+    width, height : int, optional
+        Sensor size; default from ``meta.json`` / the file header, else the event extent.
+
+    Returns
+    -------
+    LabelledScene
+
+    Raises
+    ------
+    InputError
+        If the labels are missing or do not have one entry per event.
+    """
+    from aemot_core.io import read_events
+
+    path = Path(path)
+    meta: dict = {}
+    if path.is_dir():
+        ev_path = path / "events.npy"
+        if labels_path is None:
+            labels_path = path / "labels.npy"
+        if (path / "meta.json").exists():
+            meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
+    else:
+        ev_path = path
+    if labels_path is None or not Path(labels_path).exists():
+        raise InputError(
+            f"{path}: no per-event labels ({labels_path or 'pass --labels FILE.npy'}); a "
+            "patch dataset needs labels.npy (0 = background, > 0 object id) next to events.npy"
+        )
+    events, fmeta = read_events(ev_path)
+    labels = np.load(labels_path, allow_pickle=False)
+    if labels.ndim != 1 or labels.shape[0] != events.shape[0]:
+        raise InputError(
+            f"{labels_path}: {labels.shape} labels for {events.shape[0]} events; need one "
+            "integer label per event"
+        )
+    if labels.dtype.kind not in "iu":
+        raise InputError(f"{labels_path}: labels must be integers, got {labels.dtype}")
+    sensor = meta.get("sensor", {}) if isinstance(meta.get("sensor"), dict) else {}
+    w = width or meta.get("width") or sensor.get("width") or fmeta.get("width")
+    h = height or meta.get("height") or sensor.get("height") or fmeta.get("height")
+    if not w or not h:
+        w = int(events["x"].max()) + 1 if events.size else 1
+        h = int(events["y"].max()) + 1 if events.size else 1
+        logger.warning("%s: sensor size unknown, using the event extent %dx%d", path, w, h)
+    info = {
+        "name": path.name if path.is_dir() else path.stem,
+        "path": str(path.resolve()),
+        "events_sha256": _sha256_file(ev_path),
+        "labels_sha256": _sha256_file(Path(labels_path)),
+        "n_events": int(events.shape[0]),
+        "width": int(w),
+        "height": int(h),
+    }
+    for key in ("seed", "preset", "spec", "duration_s", "version", "aemot_version"):
+        if key in meta:
+            info[key] = meta[key]
+    return LabelledScene(events, labels.astype(np.int64), int(w), int(h), info["name"], info)
+
+
+class _PendingEvents:
+    """Per-track labelled events not yet covered by a patch request (bounded by live tracks)."""
+
+    def __init__(self) -> None:
+        self.index = np.zeros(0, np.int64)
+        self.track = np.zeros(0, np.int64)
+        self.label = np.zeros(0, np.int64)
+
+    def add(self, index: np.ndarray, track: np.ndarray, label: np.ndarray) -> None:
+        self.index = np.concatenate([self.index, index])
+        self.track = np.concatenate([self.track, track])
+        self.label = np.concatenate([self.label, label])
+
+    def consume(self, req_track: np.ndarray, req_index: np.ndarray) -> None:
+        """Drop events of each requesting track up to its last request in this block."""
+        if req_track.size == 0 or self.index.size == 0:
+            return
+        tracks, inv = np.unique(req_track, return_inverse=True)
+        last = np.full(tracks.shape[0], -1, np.int64)
+        np.maximum.at(last, inv.reshape(-1), req_index)
+        pos = np.searchsorted(tracks, self.track)
+        pos_c = np.minimum(pos, tracks.shape[0] - 1)
+        hit = tracks[pos_c] == self.track
+        keep = ~hit | (self.index > last[pos_c])
+        self.index, self.track, self.label = self.index[keep], self.track[keep], self.label[keep]
+
+    def forget(self, dead_tracks: np.ndarray) -> None:
+        if dead_tracks.size and self.index.size:
+            keep = ~np.isin(self.track, dead_tracks)
+            self.index, self.track, self.label = (
+                self.index[keep], self.track[keep], self.label[keep])
+
+
+def collect_patches(
+    scene: LabelledScene,
+    config=None,
+    *,
+    verdicts: VerdictSource = "oracle",
+    classifier: Callable[[np.ndarray], np.ndarray] | None = None,
+    rule: LabelRule = LabelRule(),
+    verdict_delay_events: int = 1000,
+    max_events: int | None = None,
+    scene_index: int = 0,
+) -> tuple[PatchDataset, dict]:
+    """Run the tracker on a labelled scene and return the labelled patches it sent.
+
+    Parameters
+    ----------
+    scene : LabelledScene
+        Events, labels and sensor size.
+    config : AemotConfig, optional
+        Tracker configuration (default: the ``bees`` preset); validation mode, patch emission
+        and assignment recording are forced on.
+    verdicts : {"oracle", "model", "accept", "none"}
+        Verdict source (module docstring).
+    classifier : callable, optional
+        ``patches (n, 28, 28) -> probabilities (n,)``; required for ``verdicts="model"``.
+    rule : LabelRule
+        Labelling thresholds.
+    verdict_delay_events : int
+        Events per block; requests are answered at the end of their block.
+    max_events : int, optional
+        Stop after this many events.
+    scene_index : int
+        Value of ``meta["scene"]`` for these samples.
+
+    Returns
+    -------
+    dataset : PatchDataset
+        Positives and negatives (ambiguous requests dropped); provenance lists the scene.
+    stats : dict
+        Request counts (total, positive, negative, discarded) and the tracker's stats.
+    """
+    from aemot_core.config import load_config
+    from aemot_core.tracker import Tracker
+
+    if verdicts not in VERDICT_SOURCES:
+        raise InputError(f"verdicts must be one of {VERDICT_SOURCES}, got {verdicts!r}")
+    if verdicts == "model" and classifier is None:
+        raise InputError("verdicts='model' needs a classifier")
+    if verdict_delay_events < 1:
+        raise InputError("verdict_delay_events must be >= 1")
+    cfg = config if config is not None else load_config(None, preset="bees")
+    cfg = cfg.with_overrides({
+        "validation": {"mode": "classifier", "emit_patches": "always"},
+        "output": {"record_assignments": True},
+    })
+    tr = Tracker(cfg, width=scene.width, height=scene.height)
+    n = scene.events.shape[0] if max_events is None else min(max_events, scene.events.shape[0])
+    pending = _PendingEvents()
+    reqs, patches, labs, objs, purs, nwin = [], [], [], [], [], []
+    for start in range(0, n, verdict_delay_events):
+        stop = min(start + verdict_delay_events, n)
+        upd = tr.process(scene.events[start:stop])
+        a = upd.assignments
+        if a is None:
+            raise InputError("the tracker returned no assignments (record_assignments ignored?)")
+        hit = np.flatnonzero(a > 0)
+        pending.add(start + hit, a[hit].astype(np.int64), scene.labels[start + hit])
+        r = upd.requests
+        if r.shape[0]:
+            lab, obj, pur, nw = label_windows(
+                r["track_id"], r["event_index"], pending.index, pending.track, pending.label, rule
+            )
+            pending.consume(r["track_id"], r["event_index"])
+            reqs.append(r)
+            patches.append(upd.patches)
+            labs.append(lab)
+            objs.append(obj)
+            purs.append(pur)
+            nwin.append(nw)
+            prob = _verdicts(verdicts, classifier, upd.patches, lab)
+            if prob is not None:
+                vu = tr.apply_verdicts(r["track_id"], prob)
+                pending.forget(vu.lifecycle["track_id"][vu.lifecycle["kind"] == 3])
+        pending.forget(upd.lifecycle["track_id"][upd.lifecycle["kind"] == 3])
+    if reqs:
+        r_all = np.concatenate(reqs)
+        p_all = np.concatenate(patches)
+        lab_all = np.concatenate(labs)
+        obj_all, pur_all, nw_all = np.concatenate(objs), np.concatenate(purs), np.concatenate(nwin)
+    else:
+        r_all = np.zeros(0, dtype=[("track_id", "<i8"), ("t_us", "<i8"), ("event_index", "<i8"),
+                                   ("n_events", "<i8"), ("seq", "<i8"), ("status", "i1")])
+        p_all = np.zeros((0, PATCH_SIZE, PATCH_SIZE), np.float32)
+        lab_all = np.zeros(0, np.int8)
+        obj_all = np.zeros(0, np.int64)
+        pur_all = np.zeros(0, np.float32)
+        nw_all = np.zeros(0, np.int32)
+    keep = lab_all >= 0
+    meta = np.zeros(int(keep.sum()), dtype=SAMPLE_META_DTYPE)
+    meta["scene"] = scene_index
+    for name in ("track_id", "seq", "t_us", "event_index", "n_events", "status"):
+        meta[name] = r_all[name][keep]
+    meta["object_id"] = obj_all[keep]
+    meta["purity"] = pur_all[keep]
+    meta["n_window"] = nw_all[keep]
+    stats = {
+        "requests": int(lab_all.shape[0]),
+        "positive": int((lab_all == 1).sum()),
+        "negative": int((lab_all == 0).sum()),
+        "discarded": int((lab_all < 0).sum()),
+        "events": int(n),
+        "tracker": _jsonable(tr.stats),
+    }
+    prov = {
+        "format": DATASET_FORMAT,
+        "version": DATASET_VERSION,
+        "created": _now_iso(),
+        "source": "tracker",
+        "scenes": [dict(scene.info, collect=stats)],
+        "labelling": dict(asdict(rule), window="events absorbed since the previous request"),
+        "verdicts": verdicts,
+        "verdict_delay_events": verdict_delay_events,
+        "config": cfg.model_dump(mode="json"),
+    }
+    ds = PatchDataset(p_all[keep], lab_all[keep], meta, prov)
+    logger.info("%s: %d requests -> %d positive, %d negative, %d discarded", scene.name,
+                stats["requests"], stats["positive"], stats["negative"], stats["discarded"])
+    return ds, stats
+
+
+def _verdicts(source: str, classifier, patches, lab) -> np.ndarray | None:
+    if source == "none":
+        return None
+    if source == "accept":
+        return np.ones(patches.shape[0], np.float32)
+    if source == "model":
+        return np.asarray(classifier(patches), dtype=np.float32)
+    # Oracle: accept exactly the windows labelled positive (ambiguous ones are rejected).
+    return (lab == 1).astype(np.float32)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    return obj
+
+
+def collect_from_paths(
+    paths: list[str | Path],
+    config=None,
+    *,
+    labels_path: str | Path | None = None,
+    **kwargs,
+) -> PatchDataset:
+    """:func:`collect_patches` over several scenes, merged into one dataset."""
+    parts = []
+    for i, p in enumerate(paths):
+        try:
+            scene = load_labelled_scene(p, labels_path)
+        except (OSError, ValueError) as e:
+            if isinstance(e, InputError):
+                raise
+            raise FormatError(f"{p}: cannot read the scene: {e}") from e
+        ds, _ = collect_patches(scene, config, scene_index=0, **kwargs)
+        parts.append(ds)
+    return PatchDataset.concat(parts)

@@ -1,0 +1,99 @@
+"""Build a labelled patch dataset for the classifier from labelled scenes or PNG folders.
+
+SCENE is a folder with events.npy and labels.npy (as written by ``aemot simulate``), or an
+event file with ``--labels``. The tracker runs on it and every 28x28 patch it sends for
+validation is labelled positive when the track's recent events come from one object, negative
+when they are background, and dropped when ambiguous. With ``--from-png FOLDER`` the dataset is
+built from hand-labelled images instead (FOLDER/true/*.png, FOLDER/false/*.png).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command(name="patches")
+@click.argument("scenes", nargs=-1, type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Dataset file to write (.npz).")
+@click.option("--from-png", "png_dirs", multiple=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Folder of labelled 28x28 PNGs (true/, false/); repeatable.")
+@click.option("--labels", "labels_path", type=click.Path(exists=True, path_type=Path),
+              help="Per-event labels (.npy) when SCENE is a single event file.")
+@click.option("--config", "config_path", type=click.Path(exists=True, path_type=Path),
+              help="Tracker configuration file (YAML or TOML).")
+@click.option("--preset", default="bees", show_default=True, help="Tracker configuration preset.")
+@click.option("--verdicts", type=click.Choice(["oracle", "model", "accept", "none"]),
+              default="oracle", show_default=True,
+              help="Verdicts fed back to the tracker while collecting: labels (oracle), a "
+                   "model (--model), accept all, or none.")
+@click.option("--model", "model_path", type=click.Path(exists=True, path_type=Path),
+              help="ONNX model for --verdicts model (default: the shipped model).")
+@click.option("--pos-purity", default=0.7, show_default=True,
+              help="Minimum fraction of window events from one object for a positive.")
+@click.option("--neg-purity", default=0.7, show_default=True,
+              help="Minimum fraction of background events for a negative.")
+@click.option("--min-events", default=10, show_default=True,
+              help="Minimum labelled events in the window (fewer: dropped).")
+@click.option("--max-events", type=int, default=None, help="Stop each scene after N events.")
+@click.option("--verdict-delay-events", default=1000, show_default=True,
+              help="Requests are answered this many events later (block size).")
+@click.option("--png-out", type=click.Path(file_okay=False, path_type=Path),
+              help="Also export the dataset as PNGs (true/, false/) for inspection.")
+def command(scenes: tuple[Path, ...], output: Path, png_dirs: tuple[Path, ...],
+            labels_path: Path | None, config_path: Path | None, preset: str, verdicts: str,
+            model_path: Path | None, pos_purity: float, neg_purity: float, min_events: int,
+            max_events: int | None, verdict_delay_events: int, png_out: Path | None) -> None:
+    """Build a labelled patch dataset for the classifier from labelled scenes or PNG folders."""
+    from aemot_core.classifier.dataset import (
+        LabelRule,
+        PatchDataset,
+        dataset_from_png_folder,
+        export_png_folder,
+        save_dataset,
+    )
+    from aemot_core.errors import AemotError
+
+    if not scenes and not png_dirs:
+        raise click.UsageError("give at least one SCENE or --from-png FOLDER")
+    if labels_path is not None and len(scenes) != 1:
+        raise click.UsageError("--labels goes with exactly one SCENE event file")
+    try:
+        parts = []
+        if scenes:
+            from aemot_core.classifier.collect import collect_patches, load_labelled_scene
+            from aemot_core.config import load_config
+
+            cfg = load_config(config_path, preset=preset)
+            classifier = None
+            if verdicts == "model":
+                from aemot_core.classifier.model import PatchClassifier
+
+                classifier = PatchClassifier(model_path)
+            rule = LabelRule(pos_purity=pos_purity, neg_purity=neg_purity, min_events=min_events)
+            for scene_path in scenes:
+                scene = load_labelled_scene(scene_path, labels_path)
+                ds, st = collect_patches(
+                    scene, cfg, verdicts=verdicts, classifier=classifier, rule=rule,
+                    verdict_delay_events=verdict_delay_events, max_events=max_events,
+                )
+                click.echo(f"{scene_path}: {st['events']} events, {st['requests']} requests -> "
+                           f"{st['positive']} positive, {st['negative']} negative, "
+                           f"{st['discarded']} discarded")
+                parts.append(ds)
+        for folder in png_dirs:
+            ds = dataset_from_png_folder(folder)
+            click.echo(f"{folder}: {ds.summary()}")
+            parts.append(ds)
+        ds = PatchDataset.concat(parts)
+        path = save_dataset(ds, output)
+        if png_out is not None:
+            export_png_folder(ds, png_out)
+    except AemotError as e:
+        raise click.ClickException(str(e)) from e
+    click.echo(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB): {ds.summary()}")
+    if png_out is not None:
+        click.echo(f"wrote {len(ds)} PNGs under {png_out}")
