@@ -1,0 +1,1 @@
+"""Classifier worker service: one queryable per worker, batched onnxruntime inference."""

@@ -1,0 +1,1 @@
+"""Shared service plumbing: zenoh transport, logging, signals, liveliness/status, flow control."""

@@ -1,0 +1,342 @@
+"""Sink / logger service: subscribe to track streams from anywhere and write them to files.
+
+Subscribes to ``aemot/v1/<site>/<camera>/tracks`` and ``.../lifecycle`` (``site`` and ``camera``
+may be ``*``: every camera of a site, or of every site, local or remote). Each stream goes to
+``out_dir`` (one concrete camera) or ``out_dir/<site>/<camera>/`` (wildcards), as CSV (the
+``tracks.csv`` and lifecycle contracts, byte-identical to offline ``aemot track``) and/or
+Parquet, with optional rotation; files are flushed and closed on exit.
+
+Received messages are handed off the zenoh callback thread into a local queue and written by
+the main thread (nothing is dropped: the subscription is BLOCK end to end, and sequence gaps,
+which would mean loss upstream, are counted and reported). The sink acknowledges what it wrote
+(:mod:`services.common.flow`), which lets a tracker drain before it exits; it never throttles
+a tracker (trackers do not wait for sink credits).
+
+Every ``summary_s`` it logs a live summary per stream: samples and rate, live valid/candidate
+tracks, lifecycle counts, event-to-track-update latency p50/p99 (from the source's publish
+stamp of the oldest event batch reflected in an update to the sink's receive time), gaps and
+rejected messages. ``exit_on_eos=N`` makes it exit once N streams ended (``aemot up``).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from aemot_core.outputs import LifecycleKind, TrackStatus
+from schemas import keys
+from schemas.codec import Decoder
+from schemas.messages import EndOfStream, LifecycleUpdate, TrackUpdate
+from services.common.flow import Acker
+from services.common.runtime import CheckFailed, ServiceRuntime
+from services.sink.writers import CsvStreamWriter, ParquetStreamWriter
+
+log = logging.getLogger(__name__)
+
+
+class SinkConfig(BaseModel):
+    """Configuration of the sink service."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    camera: str = Field("cam0", description="Camera id, or * for every camera.")
+    site_filter: str | None = Field(None, description="Site to subscribe to (default: the service's site; * = every site).")
+    out_dir: Path = Field(..., description="Output directory.")
+    formats: tuple[Literal["csv", "parquet"], ...] = Field(("csv",), min_length=1)
+    valid_only: bool = Field(False, description="Write only valid rows to the tracks files.")
+    lifecycle: bool = Field(True, description="Also write the lifecycle stream.")
+    rotate_rows: int | None = Field(None, ge=1, description="New file part after this many rows.")
+    rotate_s: float | None = Field(None, gt=0, description="New file part after this many seconds.")
+    flush_s: float = Field(1.0, gt=0, description="Parquet row-group flush period.")
+    summary_s: float = Field(5.0, gt=0, description="Live summary period (log line).")
+    exit_on_eos: int = Field(0, ge=0, description="Exit after this many streams ended (0 = run until stopped).")
+
+
+@dataclass
+class _Stream:
+    """One camera's track stream as seen by this sink."""
+
+    site: str
+    camera: str
+    directory: Path
+    writers: dict[str, list[Any]]
+    ackers: dict[str, Acker]
+    src: dict[str, str] = field(default_factory=dict)
+    next_seq: dict[str, int] = field(default_factory=lambda: {"tracks": 0, "lifecycle": 0})
+    rows: dict[str, int] = field(default_factory=lambda: {"tracks": 0, "lifecycle": 0})
+    eos: dict[str, EndOfStream] = field(default_factory=dict)
+    gaps: int = 0
+    lifecycle_kinds: Counter[str] = field(default_factory=Counter)
+    ids_valid: set[int] = field(default_factory=set)
+    live_valid: int = 0
+    live_candidates: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+    window_latency: list[float] = field(default_factory=list)
+    window_rows: int = 0
+    events_processed: int = 0
+    check_failures: list[str] = field(default_factory=list)
+
+    @property
+    def ended(self) -> bool:
+        need = ("tracks", "lifecycle") if "lifecycle" in self.writers else ("tracks",)
+        return all(k in self.eos for k in need)
+
+
+def _percentiles(values: list[float]) -> tuple[float, float]:
+    if not values:
+        return float("nan"), float("nan")
+    a = np.asarray(values)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+class Sink:
+    """The sink's state and message handling (driven by :func:`main`'s loop).
+
+    Parameters
+    ----------
+    cfg : SinkConfig
+        Configuration.
+    session : zenoh.Session
+        Open session (for the ack publishers).
+    rt : ServiceRuntime
+        Runtime (identity, counters).
+    """
+
+    def __init__(self, cfg: SinkConfig, session: Any, rt: ServiceRuntime) -> None:
+        self.cfg = cfg
+        self.session = session
+        self.rt = rt
+        self.site = cfg.site_filter or rt.site
+        self.flat = self.site not in ("*", "**") and cfg.camera not in ("*", "**")
+        self.streams: dict[tuple[str, str], _Stream] = {}
+        self.decoder = Decoder("tracks")
+        rt.decoders.append(self.decoder)
+        self.ended = 0
+
+    def stream_for(self, site: str, camera: str) -> _Stream:
+        """The stream state of ``(site, camera)``, created (files opened) on first use."""
+        k = (site, camera)
+        st = self.streams.get(k)
+        if st is None:
+            cfg = self.cfg
+            directory = cfg.out_dir if self.flat else cfg.out_dir / site / camera
+            kinds = ("tracks", "lifecycle") if cfg.lifecycle else ("tracks",)
+            writers: dict[str, list[Any]] = {}
+            for kind in kinds:
+                ws: list[Any] = []
+                if "csv" in cfg.formats:
+                    ws.append(CsvStreamWriter(directory, kind, cfg.valid_only and kind == "tracks",
+                                              cfg.rotate_rows, cfg.rotate_s))
+                if "parquet" in cfg.formats:
+                    ws.append(ParquetStreamWriter(directory, kind,
+                                                  cfg.valid_only and kind == "tracks",
+                                                  cfg.rotate_rows, cfg.rotate_s, cfg.flush_s))
+                writers[kind] = ws
+            ackers = {kind: Acker(self.session, site, camera, kind, self.rt.instance_id, "sink")
+                      for kind in kinds}
+            st = _Stream(site, camera, directory, writers, ackers)
+            self.streams[k] = st
+            log.info("stream %s/%s -> %s", site, camera, directory)
+        return st
+
+    def handle(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """Decode one message and write / account it."""
+        try:
+            site, camera, kind = keys.parse_camera_key(key)
+        except Exception:
+            self.decoder.count_external("bad_key", f"unexpected key {key}", key)
+            return
+        expect = ("track_update", "end_of_stream") if kind == "tracks" else \
+            ("lifecycle", "end_of_stream")
+        msg = self.decoder(payload, expect, key)
+        if msg is None:
+            return
+        st = self.stream_for(site, camera)
+        if kind not in st.writers:
+            return
+        src = msg.src  # type: ignore[attr-defined]
+        if st.src.get(kind) != src:
+            if kind in st.src:
+                log.warning("%s/%s %s: new publisher %s (was %s); continuing the same files",
+                            site, camera, kind, src, st.src[kind])
+                st.eos.pop(kind, None)
+            st.src[kind] = src
+            st.next_seq[kind] = msg.seq  # type: ignore[attr-defined]
+        seq = msg.seq  # type: ignore[attr-defined]
+        if seq != st.next_seq[kind]:
+            st.gaps += abs(seq - st.next_seq[kind])
+            self.decoder.count_external(
+                "seq_gap", f"{kind} seq {seq} where {st.next_seq[kind]} was expected", key)
+        st.next_seq[kind] = seq + 1
+        if isinstance(msg, EndOfStream):
+            self._end(st, kind, msg)
+            return
+        if isinstance(msg, TrackUpdate):
+            rows = msg.rows()
+            st.live_valid, st.live_candidates = msg.live_valid, msg.live_candidates
+            st.events_processed = msg.events_processed
+            valid = rows["track_id"][rows["status"] == TrackStatus.VALID]
+            if valid.size:
+                st.ids_valid.update(np.unique(valid).tolist())
+            st.window_rows += rows.shape[0]
+        else:
+            assert isinstance(msg, LifecycleUpdate)
+            rows = msg.records()
+            for k, n in zip(*np.unique(rows["kind"], return_counts=True)):
+                st.lifecycle_kinds[LifecycleKind(int(k)).name.lower()] += int(n)
+        if msg.src_stamp_ns:
+            lat = (recv_ns - msg.src_stamp_ns) / 1e6
+            if kind == "tracks":
+                if len(st.latency_ms) < 1_000_000:
+                    st.latency_ms.append(lat)
+                st.window_latency.append(lat)
+        for w in st.writers[kind]:
+            w.write(rows)
+        st.rows[kind] += rows.shape[0]
+        st.ackers[kind].ack(src, seq, st.rows[kind])
+
+    def _end(self, st: _Stream, kind: str, msg: EndOfStream) -> None:
+        for w in st.writers[kind]:
+            w.flush()
+        st.eos[kind] = msg
+        got = st.rows[kind]
+        if msg.count != got or st.gaps:
+            text = (f"{st.site}/{st.camera} {kind}: end of stream says {msg.count} rows in "
+                    f"{msg.seq} messages, received {got} rows with {st.gaps} missing messages")
+            st.check_failures.append(text)
+            log.error("%s", text)
+        else:
+            log.info("%s/%s %s ended (%s): %d rows, complete", st.site, st.camera, kind,
+                     msg.reason, got)
+        st.ackers[kind].ack(msg.src, msg.seq, got, done=True)
+        if st.ended:
+            self.ended += 1
+
+    def summary_line(self, st: _Stream, dt: float) -> str:
+        """One live-summary line for a stream (and reset its window)."""
+        p50, p99 = _percentiles(st.window_latency)
+        rate = st.window_rows / dt if dt > 0 else 0.0
+        st.window_latency = []
+        st.window_rows = 0
+        lc = st.lifecycle_kinds
+        return (f"{st.site}/{st.camera}: samples {st.rows['tracks']} ({rate:.0f}/s), live "
+                f"valid {st.live_valid} cand {st.live_candidates}, valid ids {len(st.ids_valid)}, "
+                f"lifecycle c/p/d {lc['create']}/{lc['promote']}/{lc['delete']}, latency p50 "
+                f"{p50:.1f} ms p99 {p99:.1f} ms, events {st.events_processed}, gaps {st.gaps}, "
+                f"rejected {self.decoder.rejected}")
+
+    def tick(self) -> None:
+        """Heartbeat the ackers and flush Parquet buffers that are due."""
+        for st in self.streams.values():
+            for a in st.ackers.values():
+                a.tick()
+            for ws in st.writers.values():
+                for w in ws:
+                    if isinstance(w, ParquetStreamWriter):
+                        w.maybe_flush()
+
+    def close(self) -> dict[str, Any]:
+        """Close every file and acker; return the per-stream summary."""
+        out: dict[str, Any] = {}
+        for (site, camera), st in self.streams.items():
+            for ws in st.writers.values():
+                for w in ws:
+                    w.close()
+            for a in st.ackers.values():
+                a.close()
+            p50, p99 = _percentiles(st.latency_ms)
+            out[f"{site}/{camera}"] = {
+                "directory": str(st.directory),
+                "samples": st.rows["tracks"], "lifecycle": st.rows.get("lifecycle", 0),
+                "valid_track_ids": len(st.ids_valid), "events_processed": st.events_processed,
+                "gaps": st.gaps, "ended": st.ended,
+                "complete": st.ended and not st.check_failures,
+                "lifecycle_counts": dict(st.lifecycle_kinds),
+                "latency_ms_p50": round(p50, 3), "latency_ms_p99": round(p99, 3),
+                "latency_samples": len(st.latency_ms),
+                "files": [str(p) for ws in st.writers.values() for w in ws for p in w.files],
+                "check_failures": st.check_failures,
+            }
+        return out
+
+
+def main(cfg: SinkConfig, session: Any, stop: threading.Event, rt: ServiceRuntime) -> dict[str, Any]:
+    """Write track streams until stopped (or until ``exit_on_eos`` streams ended).
+
+    Raises
+    ------
+    CheckFailed
+        With ``exit_on_eos``, when a stream ended incomplete (missing messages or rows).
+    """
+    rt.camera = cfg.camera if cfg.camera not in ("*", "**") else ""
+    sink = Sink(cfg, session, rt)
+    inbox: queue.Queue[tuple[str, bytes, int]] = queue.Queue()
+
+    def on_sample(sample: Any) -> None:
+        # zenoh callback thread: copy out and hand over, nothing else.
+        inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    subs = [session.declare_subscriber(keys.tracks_key(sink.site, cfg.camera), on_sample)]
+    if cfg.lifecycle:
+        subs.append(session.declare_subscriber(keys.lifecycle_key(sink.site, cfg.camera),
+                                               on_sample))
+    if sink.flat:
+        st = sink.stream_for(sink.site, cfg.camera)
+        for a in st.ackers.values():
+            a.announce()
+    rt.announce()
+    c = rt.counters
+    last_summary = time.monotonic()
+    messages = 0
+    try:
+        while not stop.is_set():
+            try:
+                key, payload, recv_ns = inbox.get(timeout=0.1)
+            except queue.Empty:
+                pass
+            else:
+                sink.handle(key, payload, recv_ns)
+                messages += 1
+                c["messages"] = messages
+            now = time.monotonic()
+            if now - last_summary >= cfg.summary_s:
+                for st in sink.streams.values():
+                    log.info("%s", sink.summary_line(st, now - last_summary))
+                last_summary = now
+            if inbox.empty():
+                sink.tick()
+            if cfg.exit_on_eos and sink.ended >= cfg.exit_on_eos and inbox.empty():
+                log.info("%d stream(s) ended: exiting", sink.ended)
+                break
+    finally:
+        for s in subs:
+            s.undeclare()
+        # write what was received before the stop
+        while True:
+            try:
+                key, payload, recv_ns = inbox.get_nowait()
+            except queue.Empty:
+                break
+            sink.handle(key, payload, recv_ns)
+        streams = sink.close()
+    totals = {"messages": messages, "rejected": sink.decoder.rejected,
+              "samples": sum(s["samples"] for s in streams.values()),
+              "lifecycle": sum(s["lifecycle"] for s in streams.values()),
+              "gaps": sum(s["gaps"] for s in streams.values()), "streams": streams}
+    lat = [x for st in sink.streams.values() for x in st.latency_ms]
+    p50, p99 = _percentiles(lat)
+    totals["latency_ms_p50"] = round(p50, 3)
+    totals["latency_ms_p99"] = round(p99, 3)
+    failures = [f for s in streams.values() for f in s["check_failures"]]
+    if cfg.exit_on_eos and failures:
+        raise CheckFailed("; ".join(failures))
+    return totals

@@ -1,0 +1,1 @@
+"""Source / replayer service: recorded files (and live camera plug-ins) -> event batches."""

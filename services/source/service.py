@@ -1,0 +1,285 @@
+"""Source / replayer service: publish a camera's events as :class:`~schemas.messages.EventBatch`.
+
+Publishes on ``aemot/v1/<site>/<camera>/events`` with ``CongestionControl.BLOCK``, priority
+``DATA``, and credit-based flow control (:mod:`services.common.flow`): the source never runs more
+than ``window`` batches ahead of the slowest live consumer, so nothing is dropped and no
+consumer queue fills, whatever the speed.
+
+Speeds (file replay):
+
+* ``realtime`` - a batch is published when its last event is due, at wall time
+  ``start + (t_last - t_first)``; batches hold at most ``batch_events`` events and ``batch_us``
+  of event time (so batching adds at most ``batch_us`` of latency);
+* a factor ``N`` - the same, ``N`` times faster;
+* ``max`` - as fast as the consumers take them (only the credit window paces).
+
+If the consumers cannot keep up with a paced replay the source falls behind schedule rather than
+dropping; lag is counted (``late_batches``, ``lag_max_ms``) and logged. Live cameras are never
+paced: a chunk is published when the driver yields it.
+
+Looping (``loop=N``, 0 = forever) replays the file again with timestamps shifted by
+``k * (t_last - t_first + 1 µs)`` for pass ``k``, so the stream stays time-ordered.
+
+At the end (or on SIGINT/SIGTERM) the source publishes an :class:`~schemas.messages.EndOfStream`
+with the totals on the same key and waits up to ``drain_timeout_s`` until every live consumer
+acknowledged it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from aemot_core.errors import ConfigError
+from schemas import keys
+from schemas.codec import encode, encode_event_batch
+from schemas.messages import ENCODING_SCHEMA, EndOfStream
+from services.common.flow import CreditGate
+from services.common.runtime import CheckFailed, ServiceRuntime
+from services.source.streams import EventStream, load_live, open_file
+
+log = logging.getLogger(__name__)
+
+
+class SourceConfig(BaseModel):
+    """Configuration of the source service (see the module docstring for the semantics)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    input: Path | None = Field(None, description="Event file to replay.")
+    live: str | None = Field(None, description="Camera driver spec (module:factory[,k=v] or entry-point name).")
+    camera: str = Field("cam0", description="Camera id (key chunk).")
+    speed: float | None = Field(1.0, gt=0, description="Replay speed factor; None = as fast as consumers take them.")
+    loop: int = Field(1, ge=0, description="Passes over the file; 0 = forever.")
+    batch_events: int = Field(10_000, ge=1, le=1_000_000, description="Most events per message.")
+    batch_us: int = Field(1000, ge=1, description="Most event time per message when paced (µs).")
+    window: int | None = Field(64, ge=1, description="Credit window (messages ahead of the slowest consumer); None = no flow control.")
+    wait_consumers: int = Field(1, ge=0, description="Consumers that must announce themselves before the first batch.")
+    wait_timeout_s: float | None = Field(None, gt=0, description="Give up waiting for consumers after this (None = wait until stopped).")
+    drain_timeout_s: float = Field(30.0, ge=0, description="Wait this long for the end of stream to be acknowledged.")
+    width: int | None = Field(None, ge=1, le=65535)
+    height: int | None = Field(None, ge=1, le=65535)
+    chunk_events: int = Field(1_000_000, ge=1, description="Read chunk size.")
+    lag_warn_ms: float = Field(100.0, gt=0, description="Log when the replay falls this far behind schedule.")
+
+    @model_validator(mode="after")
+    def _one_input(self) -> "SourceConfig":
+        if (self.input is None) == (self.live is None):
+            raise ValueError("give exactly one of input (a file) or live (a camera driver)")
+        keys.check_id(self.camera, "camera")
+        return self
+
+
+def parse_speed(text: str) -> float | None:
+    """``realtime`` -> 1.0, ``max`` -> None, ``FACTOR`` (e.g. ``2``, ``0.5``, ``x10``) -> float.
+
+    Raises
+    ------
+    ConfigError
+        On anything else.
+    """
+    t = text.strip().lower()
+    if t in ("realtime", "real-time", "rt", "1", "1x", "x1"):
+        return 1.0
+    if t in ("max", "fast", "inf"):
+        return None
+    try:
+        v = float(t.strip("x"))
+    except ValueError:
+        raise ConfigError(f"speed {text!r}: use realtime, max or a factor like 2 or 0.5") from None
+    if not v > 0:
+        raise ConfigError(f"speed {text!r} must be > 0")
+    return v
+
+
+def split_batches(chunk: np.ndarray, batch_events: int, batch_us: int | None) -> Iterator[np.ndarray]:
+    """Cut a time-sorted chunk into batches of at most ``batch_events`` and ``batch_us``.
+
+    Parameters
+    ----------
+    chunk : numpy.ndarray
+        :data:`~aemot_core.events.EVENT_DTYPE` events sorted by ``t``.
+    batch_events : int
+        Most events per batch.
+    batch_us : int or None
+        Most event time per batch (a batch holds events with ``t < t_first + batch_us``);
+        None = no time limit.
+    """
+    n = chunk.shape[0]
+    pos = 0
+    t = chunk["t"]
+    while pos < n:
+        end = min(n, pos + batch_events)
+        if batch_us is not None:
+            cut = int(np.searchsorted(t[pos:end], t[pos] + batch_us, side="left")) + pos
+            end = max(pos + 1, min(end, cut))
+        yield chunk[pos:end]
+        pos = end
+
+
+def _open(cfg: SourceConfig) -> EventStream:
+    if cfg.live is not None:
+        return load_live(cfg.live)
+    assert cfg.input is not None
+    return open_file(cfg.input, cfg.width, cfg.height, cfg.chunk_events)
+
+
+class _Passes:
+    """Iterate the batches of every pass over the input (re-opening files, shifting time)."""
+
+    def __init__(self, cfg: SourceConfig, stream: EventStream, batch_us: int | None,
+                 counters: dict[str, Any]) -> None:
+        self.cfg = cfg
+        self.stream = stream
+        self.batch_us = batch_us
+        self.counters = counters
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        passes = 0
+        span = 0
+        while True:
+            offset = passes * span
+            t_first: int | None = None
+            t_last = 0
+            for chunk in self.stream:
+                if chunk.shape[0] == 0:
+                    continue
+                if t_first is None:
+                    t_first = int(chunk["t"][0])
+                t_last = int(chunk["t"][-1])
+                for batch in split_batches(chunk, self.cfg.batch_events, self.batch_us):
+                    if offset:
+                        batch = batch.copy()
+                        batch["t"] += offset
+                    yield batch
+            passes += 1
+            self.counters["passes"] = passes
+            if passes == 1 and t_first is not None:
+                span = t_last - t_first + 1
+            if self.stream.live or (self.cfg.loop and passes >= self.cfg.loop) or span == 0:
+                return
+            self.close()
+            self.stream = _open(self.cfg)
+
+    def close(self) -> None:
+        """Close the current stream."""
+        close = getattr(self.stream, "close", None)
+        if close is not None:
+            close()
+
+
+def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRuntime) -> dict[str, Any]:
+    """Run the source until the input ends (all passes) or ``stop`` is set.
+
+    Returns
+    -------
+    dict
+        Summary counters (events, batches, lag, credit wait...).
+
+    Raises
+    ------
+    CheckFailed
+        When no consumer appeared within ``wait_timeout_s``.
+    """
+    import zenoh
+
+    rt.camera = cfg.camera
+    stream = _open(cfg)
+    width = int(cfg.width or stream.width or 0)
+    height = int(cfg.height or stream.height or 0)
+    key = keys.events_key(rt.site, cfg.camera)
+    pub = session.declare_publisher(
+        key,
+        encoding=zenoh.Encoding("application/msgpack").with_schema(ENCODING_SCHEMA["event_batch"]),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA,
+    )
+    rt.defer(pub.undeclare)
+    gate = CreditGate(session, rt.site, cfg.camera, "events", rt.instance_id, cfg.window)
+    rt.defer(gate.close)
+    rt.decoders.append(gate.decoder)
+    rt.announce()
+    c = rt.counters
+    c.update(events=0, batches=0, late_batches=0, lag_max_ms=0.0, credit_wait_s=0.0, passes=0,
+             consumers=0)
+    log.info("source %s: %s -> %s (%sx%s, speed %s, window %s)", rt.instance_id,
+             cfg.input or cfg.live, key, width or "?", height or "?",
+             "max" if cfg.speed is None else f"{cfg.speed:g}x", cfg.window)
+
+    if cfg.wait_consumers:
+        log.info("waiting for %d consumer(s) of %s", cfg.wait_consumers, key)
+        if not gate.wait_consumers(cfg.wait_consumers, cfg.wait_timeout_s, stop):
+            if stop.is_set():
+                return dict(c)
+            raise CheckFailed(f"no consumer announced itself on {key} within "
+                              f"{cfg.wait_timeout_s} s (is the tracker running and connected?)")
+        deadline = time.monotonic() + 5.0
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    paced = cfg.speed is not None and not stream.live
+    batches = _Passes(cfg, stream, cfg.batch_us if paced else None, c)
+    seq = 0
+    index = 0
+    wall0 = 0.0
+    due = 0.0
+    t_ref: int | None = None
+    t_start = time.monotonic()
+    last_lag_log = 0.0
+    try:
+        for batch in batches:
+            t1 = int(batch["t"][-1])
+            if paced:
+                assert cfg.speed is not None
+                if t_ref is None:
+                    t_ref, wall0 = int(batch["t"][0]), time.monotonic()
+                due = wall0 + (t1 - t_ref) / 1e6 / cfg.speed
+                delay = due - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    break
+            c["credit_wait_s"] += gate.wait_credit(seq, stop, cfg.wait_consumers > 0)
+            if stop.is_set():
+                break
+            if paced:
+                lag_ms = (time.monotonic() - due) * 1e3
+                if lag_ms > cfg.lag_warn_ms:
+                    c["late_batches"] += 1
+                    if time.monotonic() - last_lag_log > 2.0:
+                        last_lag_log = time.monotonic()
+                        log.warning("replay is %.0f ms behind schedule (consumers slower than "
+                                    "%gx real time?)", lag_ms, cfg.speed)
+                c["lag_max_ms"] = max(c["lag_max_ms"], lag_ms)
+            n = int(batch.shape[0])
+            pub.put(encode_event_batch(rt.instance_id, seq, index, batch, width, height,
+                                       time.time_ns()))
+            gate.sent(seq)
+            seq += 1
+            index += n
+            c["events"] = index
+            c["batches"] = seq
+    finally:
+        batches.close()
+    elapsed = time.monotonic() - t_start
+    reason = "shutdown" if stop.is_set() else "eof"
+    rt.state = "draining"
+    eos = EndOfStream(src=rt.instance_id, stream="events", seq=seq, count=index, reason=reason,
+                      stamp_ns=time.time_ns())
+    pub.put(encode(eos))
+    gate.sent(seq)
+    drained = gate.wait_acked(seq, 1.0 if stop.is_set() else cfg.drain_timeout_s)
+    c["consumers"] = len(gate.consumers())
+    if not drained:
+        log.warning("end of stream not acknowledged by every consumer within the drain timeout: "
+                    "%s", gate.consumers())
+    rate = index / elapsed if elapsed > 0 else 0.0
+    out = dict(c)
+    out.update(reason=reason, elapsed_s=round(elapsed, 3), events_per_s=round(rate),
+               drained=drained)
+    return out
