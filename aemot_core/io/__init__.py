@@ -228,6 +228,7 @@ def open_events(
     format: str | None = None,  # noqa: A002 - the natural name for the caller
     columns: str | None = None,
     time_unit: str = "auto",
+    topic: str | None = None,
 ) -> EventSource:
     """Open an event file for chunked reading.
 
@@ -249,6 +250,8 @@ def open_events(
     time_unit : {"auto", "us", "ms", "s", "ns"}
         Unit of the time column of CSV/NumPy files; ``"auto"`` = integers are µs, floats with
         fractional values are seconds.
+    topic : str, optional
+        ROS bag topic to read (default: the event-packet topic with most messages).
 
     Returns
     -------
@@ -269,6 +272,8 @@ def open_events(
     kwargs = {}
     if fmt in ("npy", "npz", "csv"):
         kwargs = {"columns": columns, "time_unit": time_unit}
+    elif fmt.startswith("rosbag"):
+        kwargs = {"topic": topic}
     src = cls(Path(path), int(chunk_events), **kwargs)
     for key, value in (("width", width), ("height", height)):
         if value is None:
@@ -291,7 +296,7 @@ def read_events(path: str | os.PathLike, **kwargs) -> tuple[np.ndarray, dict]:
         Event file or ROS 2 bag folder.
     **kwargs
         Passed to :func:`open_events` (``width``, ``height``, ``format``, ``columns``,
-        ``time_unit``, ``chunk_events``).
+        ``time_unit``, ``topic``, ``chunk_events``).
 
     Returns
     -------

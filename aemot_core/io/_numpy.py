@@ -39,6 +39,7 @@ from aemot_core.io._source import (
     EventSource,
     canonical_field,
     coerce_structured,
+    copy_events,
     polarity_to_pm1,
     to_microseconds,
 )
@@ -176,7 +177,7 @@ class NpySource(EventSource):
             block = np.asarray(arr[start : start + step])
             if self._columns is None:
                 # A copy, so that chunks never alias the read-only map of the file.
-                yield np.array(block) if block.dtype == EVENT_DTYPE else coerce_structured(
+                yield copy_events(block) if block.dtype == EVENT_DTYPE else coerce_structured(
                     block, self.path, self.time_unit
                 )
             else:

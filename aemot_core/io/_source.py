@@ -157,9 +157,35 @@ def coerce_structured(
     return out
 
 
+# numpy copies packed (unaligned) structured arrays field by field, ~10x slower than a
+# memcpy (measured: 16 ms vs 1.5 ms per million events); these helpers move the bytes instead.
+_EVENT_VOID = np.dtype((np.void, EVENT_DTYPE.itemsize))
+
+
+def copy_events(ev: np.ndarray) -> np.ndarray:
+    """Return a contiguous copy of an :data:`EVENT_DTYPE` array (byte copy, fast)."""
+    return np.ascontiguousarray(ev).view(np.uint8).copy().view(EVENT_DTYPE)
+
+
+def concat_events(parts: list[np.ndarray]) -> np.ndarray:
+    """Concatenate :data:`EVENT_DTYPE` arrays (byte copy, fast)."""
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate(
+        [np.ascontiguousarray(p).view(np.uint8) for p in parts]
+    ).view(EVENT_DTYPE)
+
+
+def take_events(ev: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``ev[index]`` for :data:`EVENT_DTYPE` arrays, through an opaque 13-byte view (fast)."""
+    return np.ascontiguousarray(ev).view(_EVENT_VOID)[index].view(EVENT_DTYPE)
+
+
 def _split_exact(buf: list[np.ndarray], n_buf: int, chunk_events: int):
     """Yield full chunks of ``chunk_events`` from ``buf``; return the leftover list."""
-    data = np.concatenate(buf) if len(buf) > 1 else buf[0]
+    data = concat_events(buf) if buf[0].dtype == EVENT_DTYPE else (
+        np.concatenate(buf) if len(buf) > 1 else buf[0]
+    )
     n_full = (n_buf // chunk_events) * chunk_events
     for start in range(0, n_full, chunk_events):
         yield data[start : start + chunk_events]
@@ -188,7 +214,9 @@ def rechunk(blocks: Iterable[np.ndarray], chunk_events: int) -> Iterator[np.ndar
             buf = yield from _split_exact(buf, n_buf, chunk_events)
             n_buf = sum(b.size for b in buf)
     if n_buf:
-        yield np.concatenate(buf) if len(buf) > 1 else buf[0]
+        yield concat_events(buf) if buf[0].dtype == EVENT_DTYPE else (
+            np.concatenate(buf) if len(buf) > 1 else buf[0]
+        )
 
 
 def _is_sorted(t: np.ndarray) -> bool:
@@ -233,7 +261,7 @@ def ordered_chunks(
         nonlocal last_t, n_reordered_chunks
         if not _is_sorted(head["t"]):
             n_reordered_chunks += 1
-            head = head[np.argsort(head["t"], kind="stable")]
+            head = take_events(head, np.argsort(head["t"], kind="stable"))
         if head.size and last_t is not None and int(head["t"][0]) < last_t:
             raise FormatError(
                 f"{path}: timestamps go back by more than one chunk (event near index "
@@ -254,14 +282,14 @@ def ordered_chunks(
         nonlocal carry, pending, n_seen
         for chunk in raw_chunks:
             if pending is not None:
-                head = np.concatenate([carry, pending]) if carry.size else pending
+                head = concat_events([carry, pending]) if carry.size else pending
                 out, carry = release(head, int(chunk["t"].min()))
                 if out.size:
                     yield out
             n_seen += pending.size if pending is not None else 0
             pending = chunk
         if pending is not None:
-            head = np.concatenate([carry, pending]) if carry.size else pending
+            head = concat_events([carry, pending]) if carry.size else pending
             out, carry = release(head, None)
             if out.size:
                 yield out
@@ -329,7 +357,7 @@ class EventSource:
         chunks = list(self)
         if not chunks:
             return np.empty(0, dtype=EVENT_DTYPE)
-        return np.concatenate(chunks) if len(chunks) > 1 else np.array(chunks[0])
+        return concat_events(chunks) if len(chunks) > 1 else copy_events(chunks[0])
 
     @property
     def meta(self) -> dict:

@@ -1,0 +1,212 @@
+"""ROS 1 and ROS 2 bags of ``event_camera_msgs/msg/EventPacket``, read with ``rosbags``.
+
+``rosbags`` (pure Python, Apache-2.0) parses the bag containers (ROS 1 ``.bag``, ROS 2
+``.db3``/``.mcap`` or the bag folder) and deserialises each message; the packet payloads are
+decoded here, carrying decoder state from one packet to the next, since a packet is a slice
+of the camera's byte stream:
+
+``evt3`` / ``evt2``
+    Prophesee EVT 3.0 / 2.0 words, decoded by :class:`aemot_core.io._raw.EvtStreamDecoder`
+    (timestamps are the sensor's µs counter, as in a RAW file).
+``libcaer``
+    8 bytes per event: uint32 data (bit 0 valid, bit 1 polarity, bits 2-16 y, bits 17-31 x)
+    and a signed 32-bit timestamp in µs that wraps from 2**31 - 1 to 0; wrap-arounds are
+    unrolled (+2**31 each) across packets, so ``t`` keeps increasing.
+
+Other encodings (``mono``, ``trigger``, compressed ``libcaer_cmp``) raise
+:class:`~aemot_core.errors.FormatError`. Sensor size comes from the packets' ``width`` and
+``height`` fields. With several event topics, the one with the most messages is read unless
+``topic=`` names one.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from aemot_core.errors import FormatError
+from aemot_core.events import EVENT_DTYPE
+from aemot_core.io._raw import EvtStreamDecoder
+from aemot_core.io._source import EventSource
+
+logger = logging.getLogger(__name__)
+
+EVENT_PACKET = "event_camera_msgs/msg/EventPacket"
+#: The message definition of event_camera_msgs/EventPacket (registered when a bag does not
+#: carry its own definition, as ROS 2 bags before format version 8 do not).
+EVENT_PACKET_MSG = """std_msgs/Header header
+uint32 height
+uint32 width
+uint64 seq
+uint64 time_base
+string encoding
+bool is_bigendian
+uint8[] events
+"""
+
+
+def _import_rosbags():
+    try:
+        import rosbags.rosbag1  # noqa: F401
+        import rosbags.rosbag2  # noqa: F401
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    except ImportError as e:  # pragma: no cover - rosbags is a dependency
+        raise FormatError(
+            "reading ROS bags needs the 'rosbags' package: pip install rosbags"
+        ) from e
+    return Stores, get_types_from_msg, get_typestore
+
+
+class LibcaerDecoder:
+    """Stateful decoder of libcaer polarity packets (8 bytes per event), across packets."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._last_ts: int | None = None
+        self._wraps = 0
+        self.n_invalid = 0
+
+    def decode(self, payload: np.ndarray) -> np.ndarray:
+        """Decode one packet payload (uint8) into :data:`EVENT_DTYPE` (file order)."""
+        if payload.size % 8:
+            raise FormatError(
+                f"{self.source}: libcaer packet of {payload.size} bytes is not a multiple of "
+                "8 bytes per event; the bag is corrupt"
+            )
+        words = np.frombuffer(payload, dtype="<u4").reshape(-1, 2)
+        data = words[:, 0]
+        ts = words[:, 1].view("<i4").astype(np.int64)
+        # A drop of more than 2**30 µs is the 31-bit counter wrapping, not jitter.
+        prev = ts[0] if self._last_ts is None else self._last_ts
+        steps = np.diff(ts, prepend=prev) < -(1 << 30)
+        wraps = self._wraps + np.cumsum(steps)
+        if ts.size:
+            self._last_ts = int(ts[-1])
+            self._wraps = int(wraps[-1])
+        valid = (data & 1).astype(bool)
+        if not valid.all():
+            self.n_invalid += int((~valid).sum())
+            data, ts, wraps = data[valid], ts[valid], wraps[valid]
+        out = np.empty(data.size, dtype=EVENT_DTYPE)
+        out["x"] = (data >> 17) & 0x7FFF
+        out["y"] = (data >> 2) & 0x7FFF
+        out["p"] = np.where((data >> 1) & 1, np.int8(1), np.int8(-1))
+        out["t"] = ts + wraps * (np.int64(1) << 31)
+        return out
+
+
+class _BagSource(EventSource):
+    """Common part of the ROS 1 / ROS 2 bag readers."""
+
+    def __init__(self, path, chunk_events, width=None, height=None, topic=None):
+        super().__init__(path, chunk_events, width, height)
+        self._stores, self._types_from_msg, self._get_typestore = _import_rosbags()
+        self.topic = topic
+        self.encoding: str | None = None
+        for msg in self._messages(limit=1):
+            self.encoding = str(msg.encoding)
+            if msg.width and msg.height:
+                self.width, self.height = int(msg.width), int(msg.height)
+        if self.encoding is None:
+            raise FormatError(f"{self.path}: bag topic {self.topic} holds no messages")
+
+    # subclass: open the reader, return (reader context manager, typestore, deserialize)
+    def _open(self):
+        raise NotImplementedError
+
+    def _messages(self, limit: int | None = None):
+        try:
+            reader, typestore, deserialize = self._open()
+            with reader as r:
+                conns = [c for c in r.connections if c.msgtype == EVENT_PACKET]
+                if not conns:
+                    types = sorted({c.msgtype for c in r.connections})
+                    raise FormatError(
+                        f"{self.path}: no {EVENT_PACKET} topic in the bag (it has {types}); "
+                        "convert dvs_msgs/prophesee_event_msgs bags with their own tools"
+                    )
+                if self.topic is None:
+                    by_count: dict[str, int] = {}
+                    for c in conns:
+                        by_count[c.topic] = by_count.get(c.topic, 0) + c.msgcount
+                    self.topic = max(by_count, key=by_count.get)
+                    if len(by_count) > 1:
+                        logger.info("%s: several event topics %s; reading %s",
+                                    self.path, sorted(by_count), self.topic)
+                conns = [c for c in conns if c.topic == self.topic]
+                if not conns:
+                    raise FormatError(f"{self.path}: no event topic named {self.topic!r}")
+                for i, (conn, _t, raw) in enumerate(r.messages(connections=conns)):
+                    if limit is not None and i >= limit:
+                        return
+                    try:
+                        yield deserialize(raw, conn.msgtype)
+                    except Exception as e:  # rosbags raises assorted errors on bad bytes
+                        raise FormatError(
+                            f"{self.path}: message {i} on {self.topic} cannot be "
+                            f"deserialised ({type(e).__name__}: {e}); the bag is corrupt"
+                        ) from e
+        except FormatError:
+            raise
+        except Exception as e:  # rosbags' ReaderError, sqlite3/struct errors on damage
+            raise FormatError(
+                f"{self.path}: cannot read the bag ({type(e).__name__}: {e}); it is truncated "
+                "or corrupt (a ROS 1 bag cut short may be repaired with `rosbag reindex`)"
+            ) from e
+
+    def _blocks(self) -> Iterator[np.ndarray]:
+        source = f"{self.path}[{self.topic}]"
+        evt: EvtStreamDecoder | None = None
+        caer: LibcaerDecoder | None = None
+        for msg in self._messages():
+            enc = str(msg.encoding)
+            payload = np.asarray(msg.events, dtype=np.uint8)
+            if enc in ("evt3", "evt2"):
+                if evt is None:
+                    evt = EvtStreamDecoder(enc, source, self.chunk_events)
+                if msg.is_bigendian:
+                    raise FormatError(f"{source}: big-endian {enc} packets are not supported")
+                yield from evt.decode(payload.tobytes())
+            elif enc == "libcaer":
+                if caer is None:
+                    caer = LibcaerDecoder(source)
+                yield caer.decode(payload)
+            else:
+                raise FormatError(
+                    f"{source}: packet encoding {enc!r} is not supported (supported: evt3, "
+                    "evt2, libcaer)"
+                )
+        if evt is not None:
+            evt.finish()
+        if caer is not None and caer.n_invalid:
+            logger.info("%s: %d invalid libcaer event(s) skipped", source, caer.n_invalid)
+
+
+class Rosbag1Source(_BagSource):
+    """ROS 1 ``.bag`` of event_camera_msgs/EventPacket."""
+
+    format = "rosbag1"
+
+    def _open(self):
+        from rosbags.rosbag1 import Reader
+
+        typestore = self._get_typestore(self._stores.ROS1_NOETIC)
+        typestore.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
+        return Reader(self.path), typestore, typestore.deserialize_ros1
+
+
+class Rosbag2Source(_BagSource):
+    """ROS 2 bag (folder with metadata.yaml, or a ``.db3``/``.mcap`` file) of EventPacket."""
+
+    format = "rosbag2"
+
+    def _open(self):
+        from rosbags.rosbag2 import Reader
+
+        typestore = self._get_typestore(self._stores.ROS2_HUMBLE)
+        typestore.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
+        path = Path(self.path)
+        return Reader(path), typestore, typestore.deserialize_cdr
