@@ -85,7 +85,6 @@ class DatSource(EventSource):
         x_mask, _, y_mask, y_shift, p_shift = self._masks
         last_t: int | None = None
         wraps = 0
-        w, h = self.width, self.height
         with open(self.path, "rb") as fp:
             fp.seek(self._offset)
             done = 0
@@ -94,10 +93,11 @@ class DatSource(EventSource):
                 if rec.size == 0:
                     break
                 t = rec["t"].astype(np.int64)
-                # The 32-bit µs counter wraps every 71.6 min; a drop of more than half its
-                # range is a wrap, anything smaller is left to the time-order check.
-                prev = t[0] if last_t is None else last_t
-                steps = np.cumsum(np.diff(t, prepend=prev) < -(1 << 31)) + wraps
+                # The 32-bit µs counter wraps every 71.6 min: a step from its top quarter to
+                # its bottom quarter. Other drops are damage or disorder, left to the
+                # time-order check (which a false wrap would defeat).
+                prev = np.r_[t[0] if last_t is None else last_t, t[:-1]]
+                steps = np.cumsum((prev >= 3 << 30) & (t < 1 << 30)) + wraps
                 last_t, wraps = int(t[-1]), int(steps[-1])
                 d = rec["data"]
                 out = np.empty(rec.size, dtype=EVENT_DTYPE)
@@ -105,14 +105,5 @@ class DatSource(EventSource):
                 out["y"] = (d >> y_shift) & y_mask
                 out["p"] = np.where((d >> p_shift) & 1, np.int8(1), np.int8(-1))
                 out["t"] = t + steps * (np.int64(1) << 32)
-                if w is not None and h is not None and (
-                    int(out["x"].max()) >= w or int(out["y"].max()) >= h
-                ):
-                    bad = int(np.flatnonzero((out["x"] >= w) | (out["y"] >= h))[0])
-                    raise FormatError(
-                        f"{self.path}: event {done + bad} lies outside the {w}x{h} sensor "
-                        f"(x={int(out['x'][bad])}, y={int(out['y'][bad])}); corrupt data or "
-                        "wrong header geometry (pass width/height to override)"
-                    )
                 done += rec.size
                 yield out

@@ -109,8 +109,9 @@ def _evt2_decode(words, state, out):
                 dropped += 1
         elif typ == 0x8:
             new = w & 0x0FFFFFFF
-            # A drop of more than half the 28-bit range is a wrap-around, not jitter.
-            if have and new < th and th - new > (1 << 27):
+            # A wrap-around goes from the top to the bottom quarter of the 28-bit range; any
+            # other drop is damage or disorder, left to the time-order check.
+            if have and new < (1 << 26) and th >= 3 * (1 << 26):
                 off += np.int64(1) << 34
             th = new
             have = 1
@@ -202,7 +203,7 @@ def _evt3_decode(words, start, state, out):
             tl = w & 0xFFF
         elif typ == 0x8:
             new = w & 0xFFF
-            if have and new < th and th - new > (1 << 11):
+            if have and new < (1 << 10) and th >= 3 * (1 << 10):  # wrap: see EVT 2.0
                 off += np.int64(1) << 24
             th = new
             have = 1
@@ -412,27 +413,14 @@ class _RawSource(EventSource):
         word_dtype = "<u4" if self.version == "evt2" else "<u2"
         # EVT 2.0 is about one word per event, EVT 3.0 about one word per 1-3 events.
         block_words = max(self.chunk_events, 1024)
-        w, h = self.width, self.height
         with open(self.path, "rb") as fp:
             fp.seek(self._offset)
             while True:
                 words = np.fromfile(fp, dtype=word_dtype, count=block_words)
                 if words.size == 0:
                     break
-                for ev in dec.decode(words):
-                    if w is not None and h is not None:
-                        self._check_bounds(ev, w, h, dec)
-                    yield ev
+                yield from dec.decode(words)
         dec.finish()
-
-    def _check_bounds(self, ev: np.ndarray, w: int, h: int, dec: EvtStreamDecoder) -> None:
-        if int(ev["x"].max()) >= w or int(ev["y"].max()) >= h:
-            bad = np.flatnonzero((ev["x"] >= w) | (ev["y"] >= h))[0]
-            raise FormatError(
-                f"{self.path}: event outside the {w}x{h} sensor (x={int(ev['x'][bad])}, "
-                f"y={int(ev['y'][bad])}) near byte {self._offset + dec.byte_offset_base} - "
-                "corrupt data, or the header geometry is wrong (pass width/height to override)"
-            )
 
 
 class Evt2Source(_RawSource):

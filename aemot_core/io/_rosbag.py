@@ -79,9 +79,10 @@ class LibcaerDecoder:
         words = np.frombuffer(payload, dtype="<u4").reshape(-1, 2)
         data = words[:, 0]
         ts = words[:, 1].view("<i4").astype(np.int64)
-        # A drop of more than 2**30 µs is the 31-bit counter wrapping, not jitter.
-        prev = ts[0] if self._last_ts is None else self._last_ts
-        steps = np.diff(ts, prepend=prev) < -(1 << 30)
+        # The 31-bit counter wraps from its top quarter to its bottom quarter; other drops
+        # are damage or disorder, left to the time-order check.
+        prev = np.r_[ts[0] if self._last_ts is None else self._last_ts, ts[:-1]]
+        steps = (prev >= 3 << 29) & (ts >= 0) & (ts < 1 << 29)
         wraps = self._wraps + np.cumsum(steps)
         if ts.size:
             self._last_ts = int(ts[-1])
@@ -152,9 +153,11 @@ class _BagSource(EventSource):
         except FormatError:
             raise
         except Exception as e:  # rosbags' ReaderError, sqlite3/struct errors on damage
+            hint = ("a ROS 1 bag cut short may be repaired with `rosbag reindex`"
+                    if self.format == "rosbag1" else "re-record or re-copy it")
             raise FormatError(
                 f"{self.path}: cannot read the bag ({type(e).__name__}: {e}); it is truncated "
-                "or corrupt (a ROS 1 bag cut short may be repaired with `rosbag reindex`)"
+                f"or corrupt ({hint})"
             ) from e
 
     def _blocks(self) -> Iterator[np.ndarray]:

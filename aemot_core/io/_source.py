@@ -15,6 +15,17 @@ come in the look-ahead chunk are emitted. The result is exactly ``np.sort(all_ev
 kind="stable", order="t")`` as long as no event is later than events two chunks further on;
 if one is (time going back by more than a chunk), :class:`~aemot_core.errors.FormatError` is
 raised, naming the file and the event index, rather than emitting out-of-order events.
+A step back of more than :data:`MAX_BACKSTEP_US` is also refused: no camera reorders events
+by a second, but damaged timestamps do (and an unsorted text file is better sorted once,
+with ``aemot convert --sort``, than buffered silently).
+
+Sanity checks
+-------------
+Formats without checksums (RAW, DAT, NumPy, CSV, bag payloads) can only be checked for
+structural damage. Besides each reader's own checks (truncated words/records, undefined
+EVT words, corrupt containers), :class:`EventSource` refuses events outside the sensor
+(when its size is known) and the large time steps above, with a
+:class:`~aemot_core.errors.FormatError` naming the file.
 """
 
 from __future__ import annotations
@@ -41,6 +52,9 @@ IO_FIELD_ALIASES: dict[str, tuple[str, ...]] = {
 
 #: Time units accepted by ``time_unit`` arguments -> multiplier to microseconds.
 TIME_UNITS: dict[str, float] = {"us": 1.0, "s": 1e6, "ms": 1e3, "ns": 1e-3}
+
+#: Largest step back in time (µs) that :func:`ordered_chunks` sorts out silently.
+MAX_BACKSTEP_US = 1_000_000
 
 
 def canonical_field(name: str) -> str | None:
@@ -260,6 +274,16 @@ def ordered_chunks(
         """Sort ``head`` (carry + one raw chunk) and split at ``lookahead_min``."""
         nonlocal last_t, n_reordered_chunks
         if not _is_sorted(head["t"]):
+            t = head["t"]
+            back = np.maximum.accumulate(t) - t
+            worst = int(np.argmax(back))
+            if back[worst] > MAX_BACKSTEP_US:
+                raise FormatError(
+                    f"{path}: timestamps go back by {int(back[worst])} us (to t={int(t[worst])} "
+                    f"us, near event {n_seen + worst}); damaged time stamps or an unsorted "
+                    "file - if the file is merely unsorted, sort it once with "
+                    "`aemot convert --sort IN OUT`"
+                )
             n_reordered_chunks += 1
             head = take_events(head, np.argsort(head["t"], kind="stable"))
         if head.size and last_t is not None and int(head["t"][0]) < last_t:
@@ -348,9 +372,34 @@ class EventSource:
         raise NotImplementedError
 
     # -- public ------------------------------------------------------------------------
+    def _checked_blocks(self) -> Iterator[np.ndarray]:
+        """:meth:`_blocks` with every event checked to lie inside the sensor (if known)."""
+        w, h = self.width, self.height
+        n = 0
+        for block in self._blocks():
+            if w is not None and h is not None and block.size and (
+                int(block["x"].max()) >= w or int(block["y"].max()) >= h
+            ):
+                bad = int(np.flatnonzero((block["x"] >= w) | (block["y"] >= h))[0])
+                raise FormatError(
+                    f"{self.path}: event {n + bad} (file order) lies outside the {w}x{h} "
+                    f"sensor (x={int(block['x'][bad])}, y={int(block['y'][bad])}); the data "
+                    "is corrupt or the sensor size is wrong (pass width/height to override)"
+                )
+            n += block.size
+            yield block
+
     def __iter__(self) -> Iterator[np.ndarray]:
         """Yield sorted :data:`EVENT_DTYPE` chunks of ``chunk_events`` events."""
-        return ordered_chunks(self._blocks(), self.chunk_events, self.path)
+        return ordered_chunks(self._checked_blocks(), self.chunk_events, self.path)
+
+    def iter_file_order(self) -> Iterator[np.ndarray]:
+        """Yield the events in file order, *not* re-sorted (blocks of varying length).
+
+        For tools that sort a whole file in memory (``aemot convert --sort``) or inspect how
+        a file is ordered; everything else should iterate the source itself.
+        """
+        return rechunk(self._checked_blocks(), self.chunk_events)
 
     def read_all(self) -> np.ndarray:
         """Return every event of the file as one sorted :data:`EVENT_DTYPE` array."""
