@@ -72,13 +72,20 @@ class Hdf5Source(EventSource):
         super().__init__(path, chunk_events, width, height)
         self._h5py = _import_h5py()
         with self._file() as f:
-            self._layout = self._find_layout(f)
-            self.n_events = self._length(f)
-            groups = [f] + ([f["CD"]] if "CD" in f else []) + (
-                [f["events"]] if "events" in f and isinstance(f["events"], self._h5py.Group)
-                else []
-            )
-            self.width, self.height = _attr_geometry(*groups)
+            try:
+                self._layout = self._find_layout(f)
+                self.n_events = self._length(f)
+                groups = [f] + ([f["CD"]] if "CD" in f else []) + (
+                    [f["events"]] if "events" in f and isinstance(f["events"], self._h5py.Group)
+                    else []
+                )
+                self.width, self.height = _attr_geometry(*groups)
+            except (KeyError, OSError, RuntimeError, ValueError) as e:
+                # h5py reports damaged object headers/B-trees as KeyError or OSError.
+                raise FormatError(
+                    f"{self.path}: HDF5 structure cannot be read ({e}); the file is truncated "
+                    "or corrupt"
+                ) from e
 
     def _file(self):
         try:
@@ -96,6 +103,8 @@ class Hdf5Source(EventSource):
                 coerce_structured(np.zeros(0, ds.dtype), self.path)
                 return ("compound", "CD/events")
         for group_name in ("events", ""):
+            if group_name and group_name not in f:
+                continue
             group = f[group_name] if group_name else f
             if not isinstance(group, h5py.Group):
                 continue
@@ -133,7 +142,7 @@ class Hdf5Source(EventSource):
     def _read(self, ds, start: int, stop: int):
         try:
             return ds[start:stop]
-        except OSError as e:
+        except (OSError, KeyError, RuntimeError, ValueError) as e:
             filters = ds._filters if hasattr(ds, "_filters") else {}
             if str(_ECF_FILTER_ID) in map(str, filters) or "36559" in str(e) or "ECF" in str(e):
                 raise FormatError(

@@ -22,6 +22,9 @@ Other encodings (``mono``, ``trigger``, compressed ``libcaer_cmp``) raise
 from __future__ import annotations
 
 import logging
+import shutil
+import tempfile
+import weakref
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -206,10 +209,31 @@ class Rosbag2Source(_BagSource):
 
     format = "rosbag2"
 
+    def __init__(self, path, chunk_events, width=None, height=None, topic=None):
+        self._bag_path = self._storage_path(Path(path))
+        super().__init__(path, chunk_events, width, height, topic)
+
+    def _storage_path(self, path: Path) -> Path:
+        """rosbags picks the storage plugin by extension; give a misnamed file the right one.
+
+        A ``.db3``/``.mcap`` file or a bag folder is used as is; another file name gets a
+        symbolic link with the extension its magic bytes call for, in a temporary folder
+        removed when this source is garbage-collected.
+        """
+        if path.is_dir() or path.suffix in (".db3", ".mcap"):
+            return path
+        with open(path, "rb") as fp:
+            magic = fp.read(16)
+        ext = ".mcap" if magic.startswith(b"\x89MCAP") else ".db3"
+        tmp = Path(tempfile.mkdtemp(prefix="aemot-bag-"))
+        link = tmp / f"bag{ext}"
+        link.symlink_to(path.resolve())
+        weakref.finalize(self, shutil.rmtree, tmp, True)
+        return link
+
     def _open(self):
         from rosbags.rosbag2 import Reader
 
         typestore = self._get_typestore(self._stores.ROS2_HUMBLE)
         typestore.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
-        path = Path(self.path)
-        return Reader(path), typestore, typestore.deserialize_cdr
+        return Reader(self._bag_path), typestore, typestore.deserialize_cdr

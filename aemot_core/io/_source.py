@@ -11,8 +11,9 @@ Some formats deliver timestamps that go back by a little (EVT 2.0/3.0 vectors an
 can overlap by a few µs; hand-made CSV files may be unsorted). :func:`ordered_chunks` fixes
 this with a one-chunk look-ahead: the carried-over events plus the next raw chunk are sorted
 with a *stable* sort, and only events strictly earlier than the smallest timestamp still to
-come in the look-ahead chunk are emitted. The result is exactly ``np.sort(all_events,
-kind="stable", order="t")`` as long as no event is later than events two chunks further on;
+come in the look-ahead chunk are emitted. The result is exactly
+``all_events[np.argsort(all_events["t"], kind="stable")]`` (ties keep file order) as long as
+no event is later than events two chunks further on;
 if one is (time going back by more than a chunk), :class:`~aemot_core.errors.FormatError` is
 raised, naming the file and the event index, rather than emitting out-of-order events.
 A step back of more than :data:`MAX_BACKSTEP_US` is also refused: no camera reorders events
