@@ -1,0 +1,257 @@
+"""Tracker configuration: composed, frozen pydantic models.
+
+Every model rejects unknown keys (``extra="forbid"``: the reference's ``bees.yaml`` silently
+ignored misspelled keys) and checks ranges; units are in the names (``_px``, ``_us``,
+``_per_s``...). Defaults are the paper's bee configuration (reference ``configs/bees.yaml``,
+see ``../shared/docs/reference-algorithm.md`` §11) except where a measured improvement is
+documented on the field.
+
+Where the paper (PAPER) and the public C++ reference (REF) differ, the choice is a named option:
+
+============================================  ==========================  =====================
+choice                                        option                      values
+============================================  ==========================  =====================
+gate quadratic form                           ``association.mahalanobis_form``  ``inverse`` (REF, e'Λ⁻¹e) / ``inverse_squared`` (PAPER, e'Λ⁻²e)
+velocity process noise after N events         ``filter.velocity_noise``   ``aligned_reference`` (REF, vv'/|v|) / ``aligned_projector`` / ``isotropic``
+nearest-track clock refresh                   ``association.nearest_clock_refresh``  ``global`` (REF) / ``local`` / ``off`` (PAPER)
+initial velocity                              ``detector.initial_velocity``  ``zero`` (REF) / ``flow_direction`` (PAPER)
+candidate rejection by the verdict buffer     ``validation.candidate_reject``  ``majority`` (REF) / ``all_negative`` (PAPER)
+G pseudo-measurement count                    ``filter.g_count``          ``reference`` (2n/4n, n incl. current) / ``consistent``
+detection cadence                             ``detector.cadence_events`` 11 (REF) / 1 (PAPER)
+============================================  ==========================  =====================
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from aemot_core.errors import ConfigError
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DetectorConfig(_Model):
+    """Surface of Active Events, Field of Active Flow Directions and the detection criterion."""
+
+    enabled: bool = Field(True, description="Run the detector on unassociated events.")
+    window_px: int = Field(11, ge=3, le=31, description="Odd side of the square SAE window (REF SAE_ksize).")
+    recency_rate_per_s: float = Field(5.0, gt=0, description="alpha_S in the regression weights exp(-2 alpha_S age).")
+    cadence_events: int = Field(11, ge=1, le=1000, description="Attempt a detection on every N-th unassociated event (REF: 11, i.e. SAE_operation_rate 10; PAPER: 1).")
+    detection_threshold: float = Field(0.97, gt=0, le=1, description="|<v, V_bar>| >= this fires a detection (PAPER gamma = sqrt(1 - thr^2)).")
+    min_active_pixels: int = Field(3, ge=1, description="Minimum neighbours with a stored flow direction.")
+    min_contributions: int = Field(3, ge=1, description="Minimum initialised SAE pixels in the window, centre included.")
+    min_anisotropy: float = Field(0.0, ge=0, description="Optional guard: reject a flow direction whose eigenvalue ratio (small/large) exceeds 1 - this; 0 disables.")
+    polarity: Literal["all", "positive", "negative"] = Field("all", description="Which events write the SAE.")
+    max_tracks: int = Field(1000, ge=1, le=100_000, description="Track-count limit (valid + candidates); the track bank capacity.")
+    initial_velocity: Literal["zero", "flow_direction"] = Field("zero", description="Candidate initial velocity: zero (REF) or the flow direction times initial_speed_px_per_s (PAPER; the direction has no sign or magnitude).")
+    initial_speed_px_per_s: float = Field(0.0, ge=0, description="Speed used with initial_velocity='flow_direction'.")
+
+    @model_validator(mode="after")
+    def _odd_window(self) -> "DetectorConfig":
+        if self.window_px % 2 == 0:
+            raise ValueError(f"window_px must be odd (got {self.window_px}); use {self.window_px + 1}")
+        return self
+
+
+class FilterConfig(_Model):
+    """The asynchronous event-blob EKF (10 states: x, y, vx, vy, l1, l2, theta, q, dx, dy)."""
+
+    ring_buffer_len: int = Field(20, ge=2, le=200, description="G pseudo-measurement buffer capacity (events).")
+    lambda_init_px: float = Field(10.0, gt=0, description="Initial blob semi-axes (1-sigma, px).")
+    lambda_min_px: float = Field(1.0, gt=0, description="Floor on lambda after each update (REF: 1).")
+    lambda_max_px: float = Field(200.0, gt=0, description="Ceiling on lambda after each update.")
+    var_pos_px2: float = Field(50.0, gt=0)
+    var_vel_px2_per_s2: float = Field(1e5, gt=0)
+    var_lambda_px2: float = Field(5.0, gt=0)
+    var_theta_rad2: float = Field(0.5, gt=0)
+    var_q_rad2_per_s2: float = Field(2.0, gt=0)
+    var_delta_px2: float = Field(50.0, gt=0)
+    q_pos_px2_per_s: float = Field(50.0, ge=0)
+    q_vel_init: float = Field(2e5, ge=0, description="Isotropic velocity noise density ((px/s)^2/s) before the aligned switch.")
+    q_lambda: float = Field(0.1, ge=0)
+    q_theta: float = Field(0.01, ge=0)
+    q_q: float = Field(0.1, ge=0)
+    q_delta: float = Field(5.0, ge=0)
+    velocity_noise: Literal["aligned_reference", "aligned_projector", "isotropic"] = Field(
+        "aligned_reference",
+        description="After aligned_after_events: REF q_v[r N + (1-r)(I-N)] with N = vv'/|v| (speed-scaled), "
+        "the projector reading N = vv'/|v|^2, or keep q_vel_init isotropic.")
+    q_vel_aligned: float = Field(2000.0, ge=0, description="q_v of the aligned velocity noise (REF q_vx).")
+    aligned_after_events: int = Field(1000, ge=0, description="Events before switching to aligned velocity noise.")
+    aligned_ratio: float = Field(0.7, ge=0, le=1, description="Along-track share r of the aligned noise.")
+    g_count: Literal["reference", "consistent"] = Field("reference", description="G target/variance 2n/4n with n counting the current event (REF) or the summed terms only.")
+    covariance_update: Literal["standard", "joseph"] = Field("standard", description="P <- P - K S K' (symmetrised) or the Joseph form.")
+
+
+class AssociationConfig(_Model):
+    """Gating of events against tracks (valid tracks first, then candidates)."""
+
+    gate: Literal["mahalanobis", "euclidean"] = "mahalanobis"
+    mahalanobis_form: Literal["inverse", "inverse_squared"] = Field("inverse", description="e'Λ⁻¹e (REF) or e'Λ⁻²e (PAPER).")
+    gate_threshold: float = Field(13.82, gt=0, description="Valid-track gate (chi2_2 0.999 = 13.82).")
+    candidate_gate_threshold: float = Field(13.82, gt=0, description="Gate of candidates past young_candidate_events.")
+    young_candidate_events: int = Field(50, ge=0, description="Candidates with at most this many events use the Euclidean young gate.")
+    young_candidate_radius_px: float = Field(10.0, gt=0)
+    euclidean_min_radius_px: float = Field(10.0, gt=0, description="gate='euclidean': floor of the dynamic radius (REF dist_threshold).")
+    euclidean_alpha_per_s: float = Field(1.4, ge=0, description="gate='euclidean': radius forgetting rate (REF alpha_dist).")
+    pregate_px: float = Field(100.0, gt=0, description="Events farther than this from a track are never associated to it.")
+    nearest_clock_refresh: Literal["off", "local", "global"] = Field(
+        "global",
+        description="REF refreshes the nearest track's clock on every event (global, no distance limit); "
+        "'local' only among tracks within grid_cell_px neighbourhood; 'off' = PAPER.")
+    grid_cell_px: int = Field(16, ge=4, le=256, description="Spatial-grid cell for association (does not change results).")
+    max_matches: int = Field(32, ge=2, le=1024, description="Most tracks one event can be associated to.")
+
+
+class ManagementConfig(_Model):
+    """Termination rules (reference-algorithm §7)."""
+
+    evaluation_interval_us: int = Field(100, ge=1, description="Timeout checks run at every multiple of this (event time). REF: every event.")
+    border_margin_px: float = Field(1.0, ge=0)
+    valid_timeout_ms: float = Field(10.0, gt=0)
+    candidate_timeout_ms: float = Field(5.0, gt=0, description="Candidate fixed timeout in classifier mode (REF 0.5 x 10 ms).")
+    candidate_timeout_rule_ms: float = Field(10.0, gt=0, description="Candidate fixed timeout in rule (no-classifier) mode.")
+    valid_rate_timeout_factor: float = Field(50.0, gt=0)
+    candidate_rate_timeout_factor: float = Field(25.0, gt=0)
+    min_events_for_timeout: int = Field(10, ge=0)
+    max_lambda_ratio: float = Field(10.0, gt=1)
+    dt_ema_weight: float = Field(0.001, gt=0, le=1, description="Weight of the newest interval in the per-track mean inter-event time.")
+
+
+class ValidationConfig(_Model):
+    """Candidate validation: asynchronous classifier verdicts, or the paper's rule."""
+
+    mode: Literal["classifier", "rule"] = Field("classifier", description="'classifier': emit patch requests and apply external verdicts; 'rule': the paper's without-classifier rule.")
+    patch_events: int = Field(50, ge=1, description="A patch request every this many events given to a track.")
+    buffer_size: int = Field(15, ge=1, le=64, description="Verdict FIFO length.")
+    threshold: float = Field(0.9, ge=0, le=1, description="A verdict is positive when probability >= threshold.")
+    candidate_reject: Literal["majority", "all_negative"] = Field("majority", description="Delete a candidate with a full buffer when at most half (REF) or none (PAPER) are positive.")
+    patch_decay_per_s: float = Field(50.0, ge=0, description="Intensity-patch forgetting rate alpha.")
+    patch_decay: Literal["lazy", "per_event"] = Field("lazy", description="REF lazy decay at classification, or exact per-event exponential forgetting (PAPER).")
+    rule_max_pos_var_px2: float = Field(15.0, gt=0)
+    rule_max_lambda_px: float = Field(3.0, gt=0)
+    rule_min_speed_px_per_s: float = Field(0.0, ge=0)
+    rule_min_events: int = Field(0, ge=0)
+    emit_patches: Literal["auto", "always", "never"] = Field("auto", description="auto: only in classifier mode.")
+
+
+class OutputConfig(_Model):
+    sample_us: int = Field(1000, ge=1, description="Track sample tick (event time).")
+    record_assignments: bool = Field(False, description="Return, per event, the id of the track it updated.")
+
+
+class AemotConfig(_Model):
+    """The whole tracker configuration."""
+
+    detector: DetectorConfig = DetectorConfig()
+    filter: FilterConfig = FilterConfig()
+    association: AssociationConfig = AssociationConfig()
+    management: ManagementConfig = ManagementConfig()
+    validation: ValidationConfig = ValidationConfig()
+    output: OutputConfig = OutputConfig()
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "AemotConfig":
+        """Return a copy with nested overrides applied (``{"filter": {"lambda_init_px": 20}}``)."""
+        return make_config(_deep_merge(self.model_dump(), overrides))
+
+
+#: Scene presets (nested overrides on the bee defaults).
+PRESETS: dict[str, dict[str, Any]] = {
+    "bees": {},
+    "slow_large": {
+        # cars, people, large slow objects (AEB-Tracker "car" config values)
+        "filter": {"lambda_init_px": 30.0, "var_pos_px2": 10.0, "var_vel_px2_per_s2": 500.0,
+                   "q_pos_px2_per_s": 200.0, "q_vel_init": 1e3, "q_vel_aligned": 1e3,
+                   "q_lambda": 1.0, "q_theta": 0.005, "q_q": 0.01, "lambda_max_px": 300.0},
+        "association": {"young_candidate_radius_px": 30.0, "pregate_px": 300.0, "grid_cell_px": 64},
+        "management": {"valid_timeout_ms": 100.0, "candidate_timeout_ms": 50.0,
+                       "candidate_timeout_rule_ms": 100.0},
+        "validation": {"rule_max_lambda_px": 40.0, "rule_max_pos_var_px2": 15.0},
+        "detector": {"window_px": 15},
+    },
+    "fast_small": {
+        # very fast small dots (AEB-Tracker "spin-dot" values for the velocity noise)
+        "filter": {"q_vel_init": 2e6, "q_vel_aligned": 2e4, "q_pos_px2_per_s": 500.0,
+                   "var_vel_px2_per_s2": 1e6},
+        "management": {"candidate_timeout_ms": 3.0},
+    },
+}
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration ({source}):"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "<root>"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling; `aemot config --show` lists every key)"
+        lines.append(f"  {loc}: {msg} (got {e.get('input')!r})")
+    return "\n".join(lines)
+
+
+def make_config(data: dict[str, Any], source: str = "dict") -> AemotConfig:
+    """Validate a nested dict into an :class:`AemotConfig`, raising :class:`ConfigError`."""
+    try:
+        return AemotConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_format_validation_error(e, source)) from e
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a YAML (``.yaml``/``.yml``), TOML (``.toml``) or JSON config file into a dict."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {path}: {e}") from e
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text) or {}
+        elif path.suffix == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise ConfigError(f"{path}: unknown config extension {path.suffix!r}; use .yaml, .toml or .json")
+    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: not valid {path.suffix[1:].upper()}: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def load_config(path: str | Path | None = None, preset: str = "bees",
+                overrides: dict[str, Any] | None = None) -> AemotConfig:
+    """Build a configuration: preset, then a file (if any), then overrides.
+
+    A file may name its own base with a top-level ``preset: NAME`` key.
+    """
+    file_data: dict[str, Any] = {}
+    if path is not None:
+        file_data = read_config_file(path)
+        preset = file_data.pop("preset", preset)
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    data = _deep_merge(AemotConfig().model_dump(), PRESETS[preset])
+    data = _deep_merge(data, file_data)
+    if overrides:
+        data = _deep_merge(data, overrides)
+    return make_config(data, source=str(path) if path else f"preset {preset}")

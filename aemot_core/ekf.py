@@ -1,0 +1,304 @@
+"""The asynchronous event-blob (AEB) extended Kalman filter, one track at a time.
+
+Symbols (paper Sec. V-A; reference-algorithm §5):
+
+=========  =====  ============================================================
+index      name   meaning (unit)
+=========  =====  ============================================================
+``IX_X``   p_x    blob centre, column (px)
+``IX_Y``   p_y    blob centre, row (px)
+``IX_VX``  v_x    image velocity (px/s)
+``IX_VY``  v_y    image velocity (px/s)
+``IX_L1``  λ1     first principal semi-axis, 1-sigma (px)
+``IX_L2``  λ2     second principal semi-axis, 1-sigma (px)
+``IX_TH``  θ      orientation of λ1's axis (rad, unwrapped)
+``IX_Q``   q      angular rate dθ/dt (rad/s)
+``IX_DX``  Δx     polarity offset (px): positive events around p + Δ, negative around p - Δ
+``IX_DY``  Δy
+=========  =====  ============================================================
+
+Event model: ξ - p - σΔ ~ N(0, Λ²), Λ = R(θ) diag(λ1, λ2) R(θ)ᵀ.
+
+Pseudo-measurements (evaluated at the predicted state):
+
+* H = Λ⁻¹ (ξ - σΔ - p), target 0, noise I₂;
+* G = Σ_j ‖R(θ_j) diag(1/λ1, 1/λ2) R(θ_j)ᵀ ẽ_j‖² over the older entries of the ring buffer,
+  whose residuals ẽ_j and orientations θ_j are frozen at their own time (so the ring stores
+  the body-frame squared residuals u_j1², u_j2² and only λ is current); target 2n, variance 4n.
+
+All functions are ``@njit`` kernels over one track's slices; they allocate nothing but small
+scratch arrays and never raise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from aemot_core import _jitcache
+
+_jitcache.check()
+
+IX_X, IX_Y, IX_VX, IX_VY, IX_L1, IX_L2, IX_TH, IX_Q, IX_DX, IX_DY = range(10)
+N_STATE = 10
+
+VEL_ISOTROPIC = 0
+VEL_ALIGNED_REFERENCE = 1
+VEL_ALIGNED_PROJECTOR = 2
+
+
+@njit(cache=True)
+def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
+    """Propagate one track's state and covariance by ``dt_s`` seconds, in place.
+
+    Parameters
+    ----------
+    x : float64 (10,)
+        State, updated in place (constant velocity for p, constant rate for θ).
+    P : float64 (10, 10)
+        Covariance, updated in place: ``P <- F P Fᵀ + Q dt``.
+    dt_s : float
+        Time step (s); negative values are treated as 0.
+    qdiag : float64 (10,)
+        Process-noise densities (unit²/s) of every state.
+    vel_mode : int
+        ``VEL_ISOTROPIC`` keeps ``qdiag[2:4]``; the aligned modes replace the velocity block by
+        ``q_v [r N + (1 - r)(I - N)]`` with ``N = v vᵀ / |v|`` (reference quirk) or
+        ``v vᵀ / |v|²`` (projector). At ``v = 0`` the isotropic block is kept.
+    """
+    if dt_s < 0.0:
+        dt_s = 0.0
+    # x <- F x
+    x[IX_X] += dt_s * x[IX_VX]
+    x[IX_Y] += dt_s * x[IX_VY]
+    x[IX_TH] += dt_s * x[IX_Q]
+    if dt_s > 0.0:
+        # P <- F P Fᵀ with F = I + dt (e_0 e_2ᵀ + e_1 e_3ᵀ + e_6 e_7ᵀ): rows, then columns.
+        for j in range(N_STATE):
+            P[IX_X, j] += dt_s * P[IX_VX, j]
+            P[IX_Y, j] += dt_s * P[IX_VY, j]
+            P[IX_TH, j] += dt_s * P[IX_Q, j]
+        for i in range(N_STATE):
+            P[i, IX_X] += dt_s * P[i, IX_VX]
+            P[i, IX_Y] += dt_s * P[i, IX_VY]
+            P[i, IX_TH] += dt_s * P[i, IX_Q]
+        for i in range(N_STATE):
+            P[i, i] += qdiag[i] * dt_s
+        if vel_mode != VEL_ISOTROPIC:
+            vx = x[IX_VX]
+            vy = x[IX_VY]
+            sp2 = vx * vx + vy * vy
+            if sp2 > 1e-12:
+                if vel_mode == VEL_ALIGNED_REFERENCE:
+                    norm = math.sqrt(sp2)
+                else:
+                    norm = sp2
+                nxx = vx * vx / norm
+                nxy = vx * vy / norm
+                nyy = vy * vy / norm
+                r = aligned_ratio
+                qxx = q_vel_aligned * (r * nxx + (1.0 - r) * (1.0 - nxx))
+                qxy = q_vel_aligned * (r * nxy - (1.0 - r) * nxy)
+                qyy = q_vel_aligned * (r * nyy + (1.0 - r) * (1.0 - nyy))
+                # replace the isotropic velocity block just added
+                P[IX_VX, IX_VX] += (qxx - qdiag[IX_VX]) * dt_s
+                P[IX_VY, IX_VY] += (qyy - qdiag[IX_VY]) * dt_s
+                P[IX_VX, IX_VY] += qxy * dt_s
+                P[IX_VY, IX_VX] += qxy * dt_s
+    return dt_s
+
+
+@njit(cache=True)
+def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
+               lam_min, lam_max, work):
+    """Fuse one event into one track (H and G pseudo-measurements), in place.
+
+    Parameters
+    ----------
+    x, P : float64 (10,), (10, 10)
+        Predicted state and covariance; updated in place.
+    ex_evt, ey_evt : float
+        Event position ξ (px).
+    sigma : float
+        Polarity, +1 or -1.
+    s1, s2 : float
+        Σ_j u_j1², Σ_j u_j2² over the older ring entries (px²).
+    n_g : int
+        Number of older ring entries summed in ``s1``/``s2`` (0 disables G).
+    g_consistent : bool
+        Target/variance ``2 n_g``/``4 n_g`` (consistent) instead of the reference's
+        ``2 (n_g + 1)``/``4 (n_g + 1)`` (n counting the current event).
+    joseph : bool
+        Joseph-form covariance update instead of ``P - K S Kᵀ``.
+    lam_min, lam_max : float
+        Bounds applied to λ1, λ2 after the update (px).
+    work : float64 (3, 10, 3)
+        Scratch (no allocation per event). On return ``work[2, 0, :]`` holds
+        ``[u1, u2, HᵀH]``: the body-frame residual at the predicted state (px) and the
+        squared norm of H (the gate's quadratic form e'Λ⁻²e).
+
+    Returns
+    -------
+    u1sq, u2sq : float
+        Body-frame squared residuals of this event, to push into the ring buffer; negative
+        when the innovation covariance was not invertible (no update made).
+    """
+    px = x[IX_X]
+    py = x[IX_Y]
+    l1 = x[IX_L1]
+    l2 = x[IX_L2]
+    th = x[IX_TH]
+    ex = ex_evt - sigma * x[IX_DX] - px
+    ey = ey_evt - sigma * x[IX_DY] - py
+    c = math.cos(th)
+    s = math.sin(th)
+    u1 = c * ex + s * ey
+    u2 = -s * ex + c * ey
+    il1 = 1.0 / l1
+    il2 = 1.0 / l2
+    h1 = c * u1 * il1 - s * u2 * il2
+    h2 = s * u1 * il1 + c * u2 * il2
+    # L = Λ⁻¹ = R diag(1/λ) Rᵀ
+    L11 = c * c * il1 + s * s * il2
+    L12 = c * s * (il1 - il2)
+    L22 = s * s * il1 + c * c * il2
+    # Jacobian rows of H over the non-zero columns (x, y, l1, l2, th, dx, dy)
+    a1 = -u1 * il1 * il1
+    a2 = -u2 * il2 * il2
+    k = il1 - il2
+    c0x, c0y, c0l1, c0l2, c0t = -L11, -L12, a1 * c, -a2 * s, k * (c * u2 - s * u1)
+    c1x, c1y, c1l1, c1l2, c1t = -L12, -L22, a1 * s, a2 * c, k * (s * u2 + c * u1)
+    c0dx, c0dy = -sigma * L11, -sigma * L12
+    c1dx, c1dy = -sigma * L12, -sigma * L22
+    use_g = n_g > 0
+    c2l1 = 0.0
+    c2l2 = 0.0
+    i2 = 0.0
+    rg = 1.0
+    if use_g:
+        g = s1 * il1 * il1 + s2 * il2 * il2
+        c2l1 = -2.0 * s1 * il1 * il1 * il1
+        c2l2 = -2.0 * s2 * il2 * il2 * il2
+        n_t = n_g if g_consistent else n_g + 1
+        i2 = 2.0 * n_t - g
+        rg = 4.0 * n_t
+    i0 = -h1
+    i1 = -h2
+    PCt = work[0]
+    # PCt = P Cᵀ (10 x 3)
+    for r in range(N_STATE):
+        Pr = P[r]
+        PCt[r, 0] = (Pr[IX_X] * c0x + Pr[IX_Y] * c0y + Pr[IX_L1] * c0l1 + Pr[IX_L2] * c0l2
+                     + Pr[IX_TH] * c0t + Pr[IX_DX] * c0dx + Pr[IX_DY] * c0dy)
+        PCt[r, 1] = (Pr[IX_X] * c1x + Pr[IX_Y] * c1y + Pr[IX_L1] * c1l1 + Pr[IX_L2] * c1l2
+                     + Pr[IX_TH] * c1t + Pr[IX_DX] * c1dx + Pr[IX_DY] * c1dy)
+        PCt[r, 2] = Pr[IX_L1] * c2l1 + Pr[IX_L2] * c2l2
+    # S = C P Cᵀ + R (symmetric 3x3)
+    s00 = (c0x * PCt[IX_X, 0] + c0y * PCt[IX_Y, 0] + c0l1 * PCt[IX_L1, 0] + c0l2 * PCt[IX_L2, 0]
+           + c0t * PCt[IX_TH, 0] + c0dx * PCt[IX_DX, 0] + c0dy * PCt[IX_DY, 0]) + 1.0
+    s01 = (c0x * PCt[IX_X, 1] + c0y * PCt[IX_Y, 1] + c0l1 * PCt[IX_L1, 1] + c0l2 * PCt[IX_L2, 1]
+           + c0t * PCt[IX_TH, 1] + c0dx * PCt[IX_DX, 1] + c0dy * PCt[IX_DY, 1])
+    s11 = (c1x * PCt[IX_X, 1] + c1y * PCt[IX_Y, 1] + c1l1 * PCt[IX_L1, 1] + c1l2 * PCt[IX_L2, 1]
+           + c1t * PCt[IX_TH, 1] + c1dx * PCt[IX_DX, 1] + c1dy * PCt[IX_DY, 1]) + 1.0
+    if use_g:
+        s02 = c2l1 * PCt[IX_L1, 0] + c2l2 * PCt[IX_L2, 0]
+        s12 = c2l1 * PCt[IX_L1, 1] + c2l2 * PCt[IX_L2, 1]
+        s22 = c2l1 * PCt[IX_L1, 2] + c2l2 * PCt[IX_L2, 2] + rg
+    else:
+        s02 = 0.0
+        s12 = 0.0
+        s22 = 1.0
+    # inverse by cofactors (S is SPD, det > 0)
+    A00 = s11 * s22 - s12 * s12
+    A01 = s02 * s12 - s01 * s22
+    A02 = s01 * s12 - s02 * s11
+    det = s00 * A00 + s01 * A01 + s02 * A02
+    work[2, 0, 0] = u1
+    if not (det > 1e-300) or not math.isfinite(det):
+        return -1.0, -1.0
+    A11 = s00 * s22 - s02 * s02
+    A12 = s01 * s02 - s00 * s12
+    A22 = s00 * s11 - s01 * s01
+    inv = 1.0 / det
+    A00 *= inv
+    A01 *= inv
+    A02 *= inv
+    A11 *= inv
+    A12 *= inv
+    A22 *= inv
+    if not use_g:
+        A02 = 0.0
+        A12 = 0.0
+        A22 = 0.0
+    # K = PCt S⁻¹ ; x += K innov
+    K = work[1]
+    for r in range(N_STATE):
+        p0 = PCt[r, 0]
+        p1 = PCt[r, 1]
+        p2 = PCt[r, 2]
+        k0 = p0 * A00 + p1 * A01 + p2 * A02
+        k1 = p0 * A01 + p1 * A11 + p2 * A12
+        k2 = p0 * A02 + p1 * A12 + p2 * A22
+        K[r, 0] = k0
+        K[r, 1] = k1
+        K[r, 2] = k2
+        x[r] += k0 * i0 + k1 * i1 + k2 * i2
+    if joseph:
+        _joseph(P, K, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t,
+                c1dx, c1dy, c2l1, c2l2, rg if use_g else 0.0)
+    else:
+        # P <- P - K (P Cᵀ)ᵀ, kept exactly symmetric
+        for r in range(N_STATE):
+            for q in range(r, N_STATE):
+                v = P[r, q] - 0.5 * (K[r, 0] * PCt[q, 0] + K[r, 1] * PCt[q, 1]
+                                     + K[r, 2] * PCt[q, 2] + K[q, 0] * PCt[r, 0]
+                                     + K[q, 1] * PCt[r, 1] + K[q, 2] * PCt[r, 2])
+                P[r, q] = v
+                P[q, r] = v
+    if x[IX_L1] < lam_min:
+        x[IX_L1] = lam_min
+    elif x[IX_L1] > lam_max:
+        x[IX_L1] = lam_max
+    if x[IX_L2] < lam_min:
+        x[IX_L2] = lam_min
+    elif x[IX_L2] > lam_max:
+        x[IX_L2] = lam_max
+    work[2, 0, 1] = u2
+    work[2, 0, 2] = h1 * h1 + h2 * h2
+    return u1 * u1, u2 * u2
+
+
+@njit(cache=True)
+def _joseph(P, K, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t, c1dx, c1dy,
+            c2l1, c2l2, rg):
+    """P <- (I - K C) P (I - K C)ᵀ + K R Kᵀ (Joseph form, numerically safer)."""
+    C = np.zeros((3, N_STATE))
+    C[0, IX_X], C[0, IX_Y], C[0, IX_L1], C[0, IX_L2], C[0, IX_TH] = c0x, c0y, c0l1, c0l2, c0t
+    C[0, IX_DX], C[0, IX_DY] = c0dx, c0dy
+    C[1, IX_X], C[1, IX_Y], C[1, IX_L1], C[1, IX_L2], C[1, IX_TH] = c1x, c1y, c1l1, c1l2, c1t
+    C[1, IX_DX], C[1, IX_DY] = c1dx, c1dy
+    C[2, IX_L1], C[2, IX_L2] = c2l1, c2l2
+    A = np.eye(N_STATE) - K @ C
+    Pn = A @ P @ A.T
+    for r in range(N_STATE):
+        for q in range(N_STATE):
+            Pn[r, q] += K[r, 0] * K[q, 0] + K[r, 1] * K[q, 1] + K[r, 2] * K[q, 2] * rg
+    for r in range(N_STATE):
+        for q in range(r, N_STATE):
+            v = 0.5 * (Pn[r, q] + Pn[q, r])
+            P[r, q] = v
+            P[q, r] = v
+
+
+@njit(cache=True)
+def canonical_shape(l1, l2, th):
+    """Return ``(major, minor, theta)`` with major >= minor and theta in [0, pi)."""
+    if l1 < l2:
+        l1, l2 = l2, l1
+        th = th + 0.5 * math.pi
+    th = th - math.pi * math.floor(th / math.pi)
+    if th >= math.pi:
+        th -= math.pi
+    return l1, l2, th

@@ -1,0 +1,328 @@
+"""The streaming tracker: ``Tracker(config).process(events) -> TrackUpdates``.
+
+The only stateful wrapper around the numba driver (:mod:`aemot_core.kernel`). It validates
+input, owns the preallocated state (detector maps, track bank, scalars, output buffers), and
+turns driver output into :class:`TrackUpdates`. It never calls a classifier: in
+``validation.mode = "classifier"`` it emits *patch requests*; verdicts come back through
+:meth:`Tracker.apply_verdicts` whenever they arrive (possibly much later, possibly never).
+
+Processing a stream in one call or split at arbitrary points gives identical results.
+Memory is fixed at construction (maps ~ 22 bytes/pixel, ~ 11 KB per track slot) and does not
+grow with stream length.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from aemot_core import kernel as K
+from aemot_core.config import AemotConfig
+from aemot_core.detector import make_detector_maps
+from aemot_core.errors import ConfigError, InputError
+from aemot_core.outputs import (
+    LIFECYCLE_DTYPE, PATCH_REQUEST_DTYPE, PATCH_SIZE, SAMPLE_DTYPE, Reason, TrackStatus,
+)
+from aemot_core.tracks import (
+    SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS, SC_EVENT_INDEX, SC_LAST_T,
+    SC_N_LIVE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
+    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, grid_shape, make_scalars, make_track_bank,
+)
+from aemot_core.validate import DropCounts, EventColumns, check_events
+
+log = logging.getLogger(__name__)
+
+_VEL_MODES = {"isotropic": 0, "aligned_reference": 1, "aligned_projector": 2}
+_REFRESH = {"off": 0, "local": 1, "global": 2}
+_POL = {"all": 0, "positive": 1, "negative": -1}
+
+
+@dataclass
+class TrackUpdates:
+    """What one call produced.
+
+    Attributes
+    ----------
+    samples : SAMPLE_DTYPE (n,)
+        Track states at sample ticks, sorted by (t_us, track_id).
+    lifecycle : LIFECYCLE_DTYPE (m,)
+        Create / promote / delete rows in the order they happened.
+    requests : PATCH_REQUEST_DTYPE (r,)
+        Patch requests, in order.
+    patches : float32 (r, 28, 28)
+        Raw decayed intensity patches of the requests (row = y, column = x, centre [14, 14]).
+    assignments : int64 (n_input,) or None
+        Per input event: id of the track it updated, 0 = unassociated, -1 = several tracks
+        (predict-only), -2 = dropped by validation. Only with ``output.record_assignments``.
+    n_events : int
+        Input events consumed (accepted + dropped).
+    """
+
+    samples: np.ndarray = field(default_factory=lambda: np.zeros(0, SAMPLE_DTYPE))
+    lifecycle: np.ndarray = field(default_factory=lambda: np.zeros(0, LIFECYCLE_DTYPE))
+    requests: np.ndarray = field(default_factory=lambda: np.zeros(0, PATCH_REQUEST_DTYPE))
+    patches: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, PATCH_SIZE, PATCH_SIZE), np.float32))
+    assignments: np.ndarray | None = None
+    n_events: int = 0
+
+    @staticmethod
+    def concat(parts: list["TrackUpdates"]) -> "TrackUpdates":
+        """Merge several updates in order."""
+        if not parts:
+            return TrackUpdates()
+        if len(parts) == 1:
+            return parts[0]
+        assigns = [p.assignments for p in parts if p.assignments is not None]
+        return TrackUpdates(
+            samples=np.concatenate([p.samples for p in parts]),
+            lifecycle=np.concatenate([p.lifecycle for p in parts]),
+            requests=np.concatenate([p.requests for p in parts]),
+            patches=np.concatenate([p.patches for p in parts]),
+            assignments=np.concatenate(assigns) if assigns else None,
+            n_events=sum(p.n_events for p in parts),
+        )
+
+
+def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, np.ndarray]:
+    """Unpack a config into the driver's scalar parameters and its (2, 10) vector array."""
+    d, f, a, m, v, o = (cfg.detector, cfg.filter, cfg.association, cfg.management,
+                        cfg.validation, cfg.output)
+    ncx, ncy = grid_shape(width, height, a.grid_cell_px)
+    rule = v.mode == "rule"
+    emit = v.emit_patches == "always" or (v.emit_patches == "auto" and not rule)
+    prm = K.KParams(
+        width=int(width), height=int(height),
+        det_enabled=bool(d.enabled), half=int(d.window_px // 2),
+        alpha_s=float(d.recency_rate_per_s), cadence=int(d.cadence_events),
+        det_thr=float(d.detection_threshold), min_active=int(d.min_active_pixels),
+        min_contrib=int(d.min_contributions), min_aniso=float(d.min_anisotropy),
+        sae_pol=_POL[d.polarity], max_tracks=int(d.max_tracks),
+        init_flow_vel=d.initial_velocity == "flow_direction",
+        init_speed=float(d.initial_speed_px_per_s),
+        ring_len=int(f.ring_buffer_len), lam_init=float(f.lambda_init_px),
+        lam_min=float(f.lambda_min_px), lam_max=float(f.lambda_max_px),
+        vel_mode=_VEL_MODES[f.velocity_noise], q_vel_aligned=float(f.q_vel_aligned),
+        aligned_ratio=float(f.aligned_ratio), aligned_after=int(f.aligned_after_events),
+        g_consistent=f.g_count == "consistent", joseph=f.covariance_update == "joseph",
+        gate_euclid=a.gate == "euclidean", mahal_sq=a.mahalanobis_form == "inverse_squared",
+        gate_thr=float(a.gate_threshold), cand_thr=float(a.candidate_gate_threshold),
+        young_events=int(a.young_candidate_events), young_r=float(a.young_candidate_radius_px),
+        euc_min_r=float(a.euclidean_min_radius_px), euc_alpha=float(a.euclidean_alpha_per_s),
+        pregate=float(a.pregate_px), refresh_mode=_REFRESH[a.nearest_clock_refresh],
+        cell_px=int(a.grid_cell_px), ncx=int(ncx), ncy=int(ncy), max_matches=int(a.max_matches),
+        eval_us=int(m.evaluation_interval_us), margin=float(m.border_margin_px),
+        valid_to_us=float(m.valid_timeout_ms * 1000.0),
+        cand_to_us=float((m.candidate_timeout_rule_ms if rule else m.candidate_timeout_ms) * 1000.0),
+        valid_rate_f=float(m.valid_rate_timeout_factor),
+        cand_rate_f=float(m.candidate_rate_timeout_factor),
+        min_ev_to=int(m.min_events_for_timeout), max_ratio=float(m.max_lambda_ratio),
+        dt_w=float(m.dt_ema_weight),
+        rule_mode=rule, patch_events=int(v.patch_events), buf_size=int(v.buffer_size),
+        vthr=float(v.threshold), reject_majority=v.candidate_reject == "majority",
+        patch_alpha=float(v.patch_decay_per_s), patch_per_event=v.patch_decay == "per_event",
+        rule_pvar=float(v.rule_max_pos_var_px2), rule_lam=float(v.rule_max_lambda_px),
+        rule_speed=float(v.rule_min_speed_px_per_s), rule_min_ev=int(v.rule_min_events),
+        emit_patches=bool(emit), sample_us=int(o.sample_us),
+        record_assign=bool(o.record_assignments),
+    )
+    vecs = np.array([
+        [f.var_pos_px2, f.var_pos_px2, f.var_vel_px2_per_s2, f.var_vel_px2_per_s2,
+         f.var_lambda_px2, f.var_lambda_px2, f.var_theta_rad2, f.var_q_rad2_per_s2,
+         f.var_delta_px2, f.var_delta_px2],
+        [f.q_pos_px2_per_s, f.q_pos_px2_per_s, f.q_vel_init, f.q_vel_init, f.q_lambda,
+         f.q_lambda, f.q_theta, f.q_q, f.q_delta, f.q_delta],
+    ], dtype=np.float64)
+    return prm, vecs
+
+
+class Tracker:
+    """Asynchronous multi-object tracker over an event stream.
+
+    Parameters
+    ----------
+    config : AemotConfig, optional
+        Defaults to the paper's bee configuration.
+    width, height : int
+        Sensor size (px).
+    on_invalid : {"raise", "drop"}
+        What to do with bad events: raise :class:`InputError` (default) or drop and count
+        them (``stats["dropped"]``).
+
+    Examples
+    --------
+    >>> tr = Tracker(width=1280, height=720)            # doctest: +SKIP
+    >>> upd = tr.process(events)                        # doctest: +SKIP
+    >>> tr.apply_verdicts(upd.requests["track_id"], probs)   # doctest: +SKIP
+    """
+
+    def __init__(self, config: AemotConfig | None = None, width: int = 1280, height: int = 720,
+                 on_invalid: str = "raise") -> None:
+        if config is None:
+            config = AemotConfig()
+        if not isinstance(config, AemotConfig):
+            raise ConfigError(f"config must be an AemotConfig, got {type(config).__name__}; "
+                              f"build one with aemot_core.config.load_config()")
+        if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))
+                and 0 < width <= 65535 and 0 < height <= 65535):
+            raise ConfigError(f"sensor size must be positive integers <= 65535, got "
+                              f"{width!r} x {height!r}")
+        if on_invalid not in ("raise", "drop"):
+            raise ConfigError(f"on_invalid must be 'raise' or 'drop', got {on_invalid!r}")
+        self.config = config
+        self.width = int(width)
+        self.height = int(height)
+        self.on_invalid = on_invalid
+        self._prm, self._vecs = make_kparams(config, self.width, self.height)
+        cap = config.detector.max_tracks
+        self._maps = make_detector_maps(self.width, self.height)
+        self._bank = make_track_bank(cap, config.filter.ring_buffer_len,
+                                     config.validation.buffer_size, self.width, self.height,
+                                     config.association.grid_cell_px)
+        self._sc = make_scalars(cap)
+        self._samples = np.zeros(max(65536, 4 * cap), SAMPLE_DTYPE)
+        self._life = np.zeros(max(8192, 4 * cap + 1024), LIFECYCLE_DTYPE)
+        rcap = max(256, 4 * config.association.max_matches)
+        self._reqs = np.zeros(rcap, PATCH_REQUEST_DTYPE)
+        self._patches = np.zeros((rcap, PATCH_SIZE, PATCH_SIZE), np.float32)
+        self._counts = np.zeros(4, np.int64)
+        self._no_assign = np.zeros(1, np.int64)
+        self.drops = DropCounts()
+        self._n_input = 0
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def events_processed(self) -> int:
+        """Global index of the next accepted event (accepted events so far)."""
+        return int(self._sc[SC_EVENT_INDEX])
+
+    @property
+    def t_us(self) -> int | None:
+        """Time (µs) of the last event processed, or None before the first."""
+        return int(self._sc[SC_LAST_T]) if self._sc[SC_STARTED] else None
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        sc = self._sc
+        st = self._bank.status
+        return {
+            "events": int(sc[SC_EVENT_INDEX]),
+            "events_input": self._n_input,
+            "dropped": self.drops.total(),
+            "dropped_by_category": self.drops.as_dict(),
+            "created": int(sc[SC_CREATED]),
+            "promoted": int(sc[SC_PROMOTED]),
+            "deleted": int(sc[SC_DELETED]),
+            "deleted_by_reason": {r.name.lower(): int(sc[SC_DEL_BASE + r.value]) for r in Reason
+                                  if sc[SC_DEL_BASE + r.value]},
+            "live_valid": int((st == TrackStatus.VALID).sum()),
+            "live_candidates": int((st == TrackStatus.CANDIDATE).sum()),
+            "requests": int(sc[SC_REQUESTS]),
+            "verdicts_applied": int(sc[SC_VERDICTS]),
+            "verdicts_stale": int(sc[SC_VERDICTS_STALE]),
+            "updates": int(sc[SC_UPDATES]),
+            "predict_only_events": int(sc[SC_PREDICT_ONLY]),
+            "unassociated": int(sc[SC_UNASSOCIATED]),
+            "detection_attempts": int(sc[SC_DETECT_ATTEMPTS]),
+        }
+
+    # ------------------------------------------------------------------ processing
+    def prepare(self, events: np.ndarray) -> EventColumns:
+        """Validate ``events`` (see :func:`aemot_core.validate.check_events`)."""
+        last_t = self.t_us
+        return check_events(events, self.width, self.height, last_t, self.on_invalid,
+                            self.drops, index_offset=self._n_input)
+
+    def process(self, events: np.ndarray) -> TrackUpdates:
+        """Process a batch of events of any length; return what it produced."""
+        cols = self.prepare(events)
+        n_in = int(events.shape[0])
+        upd, _ = self.process_columns(cols, 0, cols.t.shape[0], stop_on_request=False)
+        self._n_input += n_in
+        upd.n_events = n_in
+        if self.config.output.record_assignments and cols.keep is not None:
+            full = np.full(n_in, -2, np.int64)
+            full[cols.keep] = upd.assignments
+            upd.assignments = full
+        return upd
+
+    def process_columns(self, cols: EventColumns, start: int, stop: int,
+                        stop_on_request: bool) -> tuple[TrackUpdates, int]:
+        """Low level: run validated columns ``start:stop``; return (updates, next index).
+
+        With ``stop_on_request`` it returns right after the first event that produced a patch
+        request (so a verdict can be applied before the next event).
+        """
+        parts: list[TrackUpdates] = []
+        rec = self.config.output.record_assignments
+        assign = np.zeros(max(stop - start, 0), np.int64) if rec else self._no_assign
+        pos = start
+        while True:
+            self._counts[:] = 0
+            new_pos = K.run_events(cols.x, cols.y, cols.p, cols.t, pos, stop, stop_on_request,
+                                   *self._bank, *self._maps, self._sc, self._prm, self._vecs,
+                                   self._samples, self._life, self._reqs, self._patches,
+                                   assign, start, self._counts)
+            parts.append(self._drain())
+            pos = new_pos
+            reason = int(self._counts[3])
+            if pos >= stop or reason in (K.STOP_DONE, K.STOP_REQUEST):
+                break
+        upd = TrackUpdates.concat(parts)
+        if rec:
+            upd.assignments = assign[: pos - start]
+        upd.n_events = pos - start
+        return upd, pos
+
+    def _drain(self) -> TrackUpdates:
+        ns, nl, nr = (int(c) for c in self._counts[:3])
+        samples = self._samples[:ns].copy()
+        if ns:
+            samples = samples[np.lexsort((samples["track_id"], samples["t_us"]))]
+        return TrackUpdates(samples=samples, lifecycle=self._life[:nl].copy(),
+                            requests=self._reqs[:nr].copy(), patches=self._patches[:nr].copy())
+
+    # ------------------------------------------------------------------ verdicts
+    def apply_verdicts(self, track_ids, probabilities) -> TrackUpdates:
+        """Apply classifier verdicts (probability that each track is an object of interest).
+
+        Verdicts for tracks that no longer exist are ignored and counted as stale. Returns the
+        lifecycle rows (promotions / deletions) they caused, stamped with the current time.
+        """
+        ids = np.asarray(track_ids, dtype=np.int64).reshape(-1)
+        probs = np.asarray(probabilities, dtype=np.float64).reshape(-1)
+        if ids.shape != probs.shape:
+            raise InputError(f"apply_verdicts: {ids.shape[0]} track ids but {probs.shape[0]} "
+                             f"probabilities")
+        if not np.isfinite(probs).all():
+            i = int(np.flatnonzero(~np.isfinite(probs))[0])
+            raise InputError(f"apply_verdicts: probability {probs[i]!r} for track {ids[i]} "
+                             f"is not finite")
+        if ids.shape[0] == 0:
+            return TrackUpdates()
+        t_now = self.t_us if self.t_us is not None else 0
+        self._counts[:] = 0
+        b = self._bank
+        K.apply_verdicts(b.ti, b.tf, b.x, b.vbuf, b.cell_head, b.free, b.live, self._sc,
+                         self._prm, ids, probs, t_now, self._life, self._counts)
+        return TrackUpdates(lifecycle=self._life[: int(self._counts[1])].copy())
+
+    # ------------------------------------------------------------------ inspection
+    def snapshot(self) -> np.ndarray:
+        """SAMPLE_DTYPE rows of every live track as of now (t_us = last event time)."""
+        n = int(self._sc[SC_N_LIVE])
+        out = np.zeros(n, SAMPLE_DTYPE)
+        counts = np.zeros(4, np.int64)
+        b = self._bank
+        K.emit_samples(b.ti, b.tf, b.x, b.P, b.live, self._sc, self.t_us or 0, out, counts)
+        return out[np.argsort(out["track_id"], kind="stable")]
+
+    def live_patch(self, track_id: int) -> np.ndarray | None:
+        """Current raw intensity patch of a live track (a copy), or None."""
+        slots = np.flatnonzero((self._bank.tid == track_id) & (self._bank.status != 0))
+        if slots.size == 0:
+            return None
+        return self._bank.patch[slots[0]].astype(np.float32)

@@ -1,0 +1,109 @@
+"""Plain-Python/numpy reference implementations, written from the paper and the spec.
+
+Slow and obvious on purpose: the numba kernels are tested against these.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def rot(th: float) -> np.ndarray:
+    return np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+
+
+def h_measure(x: np.ndarray, xi: np.ndarray, sigma: float) -> np.ndarray:
+    """H = Λ⁻¹ (ξ - σΔ - p)."""
+    R = rot(x[6])
+    Lam = R @ np.diag([x[4], x[5]]) @ R.T
+    return np.linalg.solve(Lam, xi - sigma * x[8:10] - x[0:2])
+
+
+def g_measure(x: np.ndarray, past_u: np.ndarray) -> float:
+    """G = Σ_j (u_j1²/λ1² + u_j2²/λ2²) with frozen body-frame residuals u_j."""
+    return float(np.sum(past_u[:, 0] ** 2 / x[4] ** 2 + past_u[:, 1] ** 2 / x[5] ** 2))
+
+
+def numeric_jacobian(f, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    y0 = np.atleast_1d(f(x))
+    J = np.zeros((y0.size, x.size))
+    for j in range(x.size):
+        xp = x.copy()
+        xm = x.copy()
+        xp[j] += eps
+        xm[j] -= eps
+        J[:, j] = (np.atleast_1d(f(xp)) - np.atleast_1d(f(xm))) / (2 * eps)
+    return J
+
+
+def ekf_predict(x, P, dt, qdiag):
+    """Constant velocity / constant rate prediction with isotropic noise."""
+    F = np.eye(10)
+    F[0, 2] = F[1, 3] = F[6, 7] = dt
+    return F @ x, F @ P @ F.T + np.diag(qdiag) * dt
+
+
+def ekf_update(x, P, xi, sigma, past_u, reference_count=True):
+    """One EKF update with H (and G when past residuals exist), Jacobians by finite differences."""
+    n_g = past_u.shape[0]
+    f_h = lambda s: h_measure(s, xi, sigma)  # noqa: E731
+    C = numeric_jacobian(f_h, x)
+    h = f_h(x)
+    z = np.zeros(2)
+    R = np.eye(2)
+    if n_g > 0:
+        f_g = lambda s: g_measure(s, past_u)  # noqa: E731
+        Cg = numeric_jacobian(f_g, x)
+        n_t = n_g + 1 if reference_count else n_g
+        C = np.vstack([C, Cg])
+        h = np.concatenate([h, [f_g(x)]])
+        z = np.concatenate([z, [2.0 * n_t]])
+        R = np.diag([1.0, 1.0, 4.0 * n_t])
+    S = C @ P @ C.T + R
+    K = P @ C.T @ np.linalg.inv(S)
+    xn = x + K @ (z - h)
+    Pn = P - K @ S @ K.T
+    return xn, Pn
+
+
+def flow_direction(sae_t_us, sae_init, x, y, t_us, half, alpha_s):
+    """Direction of the weighted TLS line through (x, y): eigenvector of the largest eigenvalue."""
+    M = np.zeros((2, 2))
+    for dy in range(-half, half + 1):
+        for dx in range(-half, half + 1):
+            if (dx, dy) == (0, 0) or not sae_init[y + dy, x + dx]:
+                continue
+            w = math.exp(-2 * alpha_s * (t_us - sae_t_us[y + dy, x + dx]) * 1e-6)
+            a = np.array([dx, dy], float)
+            M += w * np.outer(a, a)
+    vals, vecs = np.linalg.eigh(M)
+    v = vecs[:, np.argmax(vals)]
+    if v[1] < 0 or (v[1] == 0 and v[0] < 0):
+        v = -v
+    return v
+
+
+def detection_score(sae_t_us, flow, flow_set, x, y, t_us, half, alpha_s, v):
+    M = np.zeros((2, 2))
+    for dy in range(-half, half + 1):
+        for dx in range(-half, half + 1):
+            if (dx, dy) == (0, 0) or not flow_set[y + dy, x + dx]:
+                continue
+            w = math.exp(-2 * alpha_s * (t_us - sae_t_us[y + dy, x + dx]) * 1e-6)
+            f = flow[y + dy, x + dx].astype(float)
+            M += w * np.outer(f, f)
+    vals, vecs = np.linalg.eigh(M)
+    vbar = vecs[:, np.argmax(vals)]
+    return abs(float(v @ vbar))
+
+
+def gate_value(x, xi, sigma, form="inverse"):
+    """e'Λ⁻¹e (reference) or e'Λ⁻²e (paper)."""
+    R = rot(x[6])
+    Lam = R @ np.diag([x[4], x[5]]) @ R.T
+    e = xi - sigma * x[8:10] - x[0:2]
+    Li = np.linalg.inv(Lam)
+    M = Li if form == "inverse" else Li @ Li
+    return float(e @ M @ e)
