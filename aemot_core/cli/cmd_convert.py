@@ -1,4 +1,4 @@
-"""Convert an event file to .npy, .npz or .csv (e.g. RAW/AEDAT4/bag -> what `aemot track` reads).
+"""Convert any event file to .npy, .npz or .csv (what `aemot track` reads).
 
 IN is any event file that ``aemot`` reads; OUT's extension picks the output: ``.npy``
 (structured x, y, p, t - the layout ``aemot track`` reads), ``.npz`` (same, plus the sensor
@@ -39,7 +39,7 @@ logger = logging.getLogger(__name__)
 def command(input_path: Path, output_path: Path, fmt: str | None, width: int | None,
             height: int | None, columns: str | None, time_unit: str, topic: str | None,
             chunk_events: int, sort_all: bool, force: bool) -> None:
-    """Convert an event file to .npy, .npz or .csv (e.g. RAW/AEDAT4/bag -> what `aemot track` reads)."""
+    """Convert any event file to .npy, .npz or .csv (what `aemot track` reads)."""
     import numpy as np
 
     from aemot_core.errors import AemotError

@@ -19,8 +19,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from aemot_core.errors import FormatError
-from aemot_core.events import EVENT_DTYPE
-from aemot_core.io._source import EventSource
+from aemot_core.io._source import EventSource, pack_events
 
 logger = logging.getLogger(__name__)
 
@@ -74,12 +73,7 @@ class Aedat4Source(EventSource):
                 if packet.get("stream_id") != self.stream_id or "events" not in packet:
                     continue
                 ev = packet["events"]
-                out = np.empty(ev.shape[0], dtype=EVENT_DTYPE)
-                out["x"] = ev["x"]
-                out["y"] = ev["y"]
-                out["p"] = np.where(ev["on"], np.int8(1), np.int8(-1))
-                out["t"] = ev["t"]
-                yield out
+                yield pack_events(ev["x"], ev["y"], ev["on"], ev["t"])
         except (RuntimeError, OSError, ValueError) as e:
             raise FormatError(
                 f"{self.path}: AEDAT4 packet {n_packets} cannot be decoded ({e}); the file is "

@@ -23,9 +23,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from aemot_core.errors import FormatError
-from aemot_core.events import EVENT_DTYPE
 from aemot_core.io._raw import geometry_from_header, parse_percent_header
-from aemot_core.io._source import EventSource
+from aemot_core.io._source import EventSource, pack_events
 
 logger = logging.getLogger(__name__)
 
@@ -100,10 +99,7 @@ class DatSource(EventSource):
                 steps = np.cumsum((prev >= 3 << 30) & (t < 1 << 30)) + wraps
                 last_t, wraps = int(t[-1]), int(steps[-1])
                 d = rec["data"]
-                out = np.empty(rec.size, dtype=EVENT_DTYPE)
-                out["x"] = d & x_mask
-                out["y"] = (d >> y_shift) & y_mask
-                out["p"] = np.where((d >> p_shift) & 1, np.int8(1), np.int8(-1))
-                out["t"] = t + steps * (np.int64(1) << 32)
+                out = pack_events(d & x_mask, (d >> y_shift) & y_mask, (d >> p_shift) & 1,
+                                  t + steps * (np.int64(1) << 32))
                 done += rec.size
                 yield out

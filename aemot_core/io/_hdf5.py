@@ -26,8 +26,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from aemot_core.errors import FormatError
-from aemot_core.events import EVENT_DTYPE
-from aemot_core.io._source import EventSource, canonical_field, coerce_structured, polarity_to_pm1
+from aemot_core.io._source import EventSource, canonical_field, coerce_structured, pack_events
 
 logger = logging.getLogger(__name__)
 
@@ -168,8 +167,5 @@ class Hdf5Source(EventSource):
                 dsets = {k: f[v] for k, v in fields.items()}
                 for start in range(0, n, step):
                     cols = {k: self._read(d, start, start + step) for k, d in dsets.items()}
-                    out = np.empty(cols["t"].shape[0], dtype=EVENT_DTYPE)
-                    out["x"], out["y"] = cols["x"], cols["y"]
-                    out["p"] = polarity_to_pm1(cols["p"])
-                    out["t"] = cols["t"].astype(np.int64) + offset
-                    yield out
+                    yield pack_events(cols["x"], cols["y"], cols["p"],
+                                      cols["t"].astype(np.int64) + offset)

@@ -31,9 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from aemot_core.errors import FormatError
-from aemot_core.events import EVENT_DTYPE
 from aemot_core.io._raw import EvtStreamDecoder
-from aemot_core.io._source import EventSource
+from aemot_core.io._source import EventSource, pack_events
 
 logger = logging.getLogger(__name__)
 
@@ -94,12 +93,8 @@ class LibcaerDecoder:
         if not valid.all():
             self.n_invalid += int((~valid).sum())
             data, ts, wraps = data[valid], ts[valid], wraps[valid]
-        out = np.empty(data.size, dtype=EVENT_DTYPE)
-        out["x"] = (data >> 17) & 0x7FFF
-        out["y"] = (data >> 2) & 0x7FFF
-        out["p"] = np.where((data >> 1) & 1, np.int8(1), np.int8(-1))
-        out["t"] = ts + wraps * (np.int64(1) << 31)
-        return out
+        return pack_events((data >> 17) & 0x7FFF, (data >> 2) & 0x7FFF, (data >> 1) & 1,
+                           ts + wraps * (np.int64(1) << 31))
 
 
 class _BagSource(EventSource):

@@ -164,12 +164,10 @@ def coerce_structured(
             f"{path}: structured array has fields {list(names)} but none for {missing}; "
             "expected x, y, p (or polarity/on), t (or timestamp/ts) - rename the fields"
         )
-    out = np.empty(arr.shape[0], dtype=EVENT_DTYPE)
-    out["x"] = arr[found["x"]]
-    out["y"] = arr[found["y"]]
-    out["p"] = polarity_to_pm1(np.asarray(arr[found["p"]]))
-    out["t"] = to_microseconds(np.asarray(arr[found["t"]]), time_unit, path)
-    return out
+    return pack_events(
+        arr[found["x"]], arr[found["y"]], arr[found["p"]],
+        to_microseconds(np.asarray(arr[found["t"]]), time_unit, path),
+    )
 
 
 # numpy copies packed (unaligned) structured arrays field by field, ~10x slower than a
@@ -189,6 +187,40 @@ def concat_events(parts: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(
         [np.ascontiguousarray(p).view(np.uint8) for p in parts]
     ).view(EVENT_DTYPE)
+
+
+#: Below this many events :func:`pack_events` uses numpy (no JIT start-up for tiny inputs).
+_PACK_NUMBA_MIN = 4096
+
+
+def pack_events(x, y, p, t) -> np.ndarray:
+    """Build an :data:`EVENT_DTYPE` array from four columns, fast.
+
+    Parameters
+    ----------
+    x, y : array_like of int, shape (n,)
+        Pixel column and row.
+    p : array_like, shape (n,)
+        Polarity, any encoding (``p > 0`` -> +1, else -1; bool works).
+    t : array_like of int, shape (n,)
+        Timestamps in µs (converted to int64).
+
+    Returns
+    -------
+    numpy.ndarray
+        New :data:`EVENT_DTYPE` array of length n.
+    """
+    x, y, p, t = (np.asarray(a) for a in (x, y, p, t))
+    out = np.empty(t.shape[0], dtype=EVENT_DTYPE)
+    if t.shape[0] >= _PACK_NUMBA_MIN and t.dtype.kind in "iu":
+        from aemot_core.io._pack import _pack_kernel
+
+        _pack_kernel(x, y, p.view(np.uint8) if p.dtype == np.bool_ else p, t, out)
+    else:
+        out["x"], out["y"] = x, y
+        out["p"] = polarity_to_pm1(p)
+        out["t"] = t
+    return out
 
 
 def take_events(ev: np.ndarray, index: np.ndarray) -> np.ndarray:

@@ -171,3 +171,17 @@ def test_disorder_beyond_the_look_ahead_is_refused(tmp_path, events):
     # a chunk big enough to hold the disorder sorts it
     got = np.concatenate(list(open_events(tmp_path / "m.npy", chunk_events=200)))
     assert np.array_equal(got, moved[np.argsort(moved["t"], kind="stable")])
+
+
+def test_pack_events_numba_and_numpy_paths_agree():
+    from aemot_core.io import _source
+
+    rng = np.random.default_rng(9)
+    n = _source._PACK_NUMBA_MIN + 5
+    cols = (rng.integers(0, 2000, n).astype(np.int32), rng.integers(0, 2000, n).astype(np.uint16),
+            rng.random(n) > 0.5, rng.integers(0, 2**40, n).astype(np.uint64))
+    big = _source.pack_events(*cols)  # numba kernel
+    small = np.concatenate([_source.pack_events(*(c[i : i + 100] for c in cols))
+                            for i in range(0, n, 100)])  # numpy path
+    assert np.array_equal(big, small)
+    assert set(np.unique(big["p"])) == {-1, 1}
