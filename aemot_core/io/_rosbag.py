@@ -112,6 +112,17 @@ class _BagSource(EventSource):
         if self.encoding is None:
             raise FormatError(f"{self.path}: bag topic {self.topic} holds no messages")
 
+    def _typestore(self, store):
+        """The typestore with EventPacket registered, built once per source.
+
+        rosbags compiles a deserialiser per type and store on first use; reusing the store
+        keeps that cost (~20 ms) out of every pass over the file.
+        """
+        if getattr(self, "_store", None) is None:
+            self._store = self._get_typestore(store)
+            self._store.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
+        return self._store
+
     # subclass: open the reader, return (reader context manager, typestore, deserialize)
     def _open(self):
         raise NotImplementedError
@@ -160,30 +171,59 @@ class _BagSource(EventSource):
 
     def _blocks(self) -> Iterator[np.ndarray]:
         source = f"{self.path}[{self.topic}]"
-        evt: EvtStreamDecoder | None = None
-        caer: LibcaerDecoder | None = None
-        for msg in self._messages():
-            enc = str(msg.encoding)
-            payload = np.asarray(msg.events, dtype=np.uint8)
-            if enc in ("evt3", "evt2"):
-                if evt is None:
-                    evt = EvtStreamDecoder(enc, source, self.chunk_events)
-                if msg.is_bigendian:
-                    raise FormatError(f"{source}: big-endian {enc} packets are not supported")
-                yield from evt.decode(payload.tobytes())
-            elif enc == "libcaer":
-                if caer is None:
-                    caer = LibcaerDecoder(source)
-                yield caer.decode(payload)
+        decoders: dict[str, EvtStreamDecoder | LibcaerDecoder] = {}
+        # Packets are small (~1-10 k events); decoding them in batches of about a chunk saves
+        # the per-call overhead (3x faster on the walking bag).
+        batch_bytes = max(self.chunk_events * 4, 1 << 16)
+        pending: list[bytes] = []
+        pending_bytes = 0
+        pending_enc: str | None = None
+
+        def flush() -> Iterator[np.ndarray]:
+            nonlocal pending_bytes
+            data = b"".join(pending)
+            pending.clear()
+            pending_bytes = 0
+            dec = decoders[pending_enc]
+            if isinstance(dec, EvtStreamDecoder):
+                yield from dec.decode(data)
             else:
+                yield dec.decode(np.frombuffer(data, dtype=np.uint8))
+
+        for i, msg in enumerate(self._messages()):
+            enc = str(msg.encoding)
+            if enc not in decoders:
+                if enc in ("evt3", "evt2"):
+                    decoders[enc] = EvtStreamDecoder(enc, source, self.chunk_events)
+                elif enc == "libcaer":
+                    decoders[enc] = LibcaerDecoder(source)
+                else:
+                    raise FormatError(
+                        f"{source}: packet encoding {enc!r} is not supported (supported: evt3, "
+                        "evt2, libcaer)"
+                    )
+            if msg.is_bigendian:
+                raise FormatError(f"{source}: big-endian {enc} packets are not supported")
+            payload = np.asarray(msg.events, dtype=np.uint8).tobytes()
+            if enc == "libcaer" and len(payload) % 8:
                 raise FormatError(
-                    f"{source}: packet encoding {enc!r} is not supported (supported: evt3, "
-                    "evt2, libcaer)"
+                    f"{source}: libcaer packet {i} has {len(payload)} bytes, not a multiple of "
+                    "8 bytes per event; the bag is corrupt"
                 )
-        if evt is not None:
-            evt.finish()
-        if caer is not None and caer.n_invalid:
-            logger.info("%s: %d invalid libcaer event(s) skipped", source, caer.n_invalid)
+            if pending and enc != pending_enc:
+                yield from flush()
+            pending.append(payload)
+            pending_bytes += len(payload)
+            pending_enc = enc
+            if pending_bytes >= batch_bytes:
+                yield from flush()
+        if pending:
+            yield from flush()
+        for dec in decoders.values():
+            if isinstance(dec, EvtStreamDecoder):
+                dec.finish()
+            elif dec.n_invalid:
+                logger.info("%s: %d invalid libcaer event(s) skipped", source, dec.n_invalid)
 
 
 class Rosbag1Source(_BagSource):
@@ -194,8 +234,7 @@ class Rosbag1Source(_BagSource):
     def _open(self):
         from rosbags.rosbag1 import Reader
 
-        typestore = self._get_typestore(self._stores.ROS1_NOETIC)
-        typestore.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
+        typestore = self._typestore(self._stores.ROS1_NOETIC)
         return Reader(self.path), typestore, typestore.deserialize_ros1
 
 
@@ -229,6 +268,5 @@ class Rosbag2Source(_BagSource):
     def _open(self):
         from rosbags.rosbag2 import Reader
 
-        typestore = self._get_typestore(self._stores.ROS2_HUMBLE)
-        typestore.register(self._types_from_msg(EVENT_PACKET_MSG, EVENT_PACKET))
+        typestore = self._typestore(self._stores.ROS2_HUMBLE)
         return Reader(self._bag_path), typestore, typestore.deserialize_cdr
