@@ -190,7 +190,7 @@ def concat_events(parts: list[np.ndarray]) -> np.ndarray:
 
 
 #: Below this many events :func:`pack_events` uses numpy (no JIT start-up for tiny inputs).
-_PACK_NUMBA_MIN = 4096
+_PACK_NUMBA_MIN = 256
 
 
 def pack_events(x, y, p, t) -> np.ndarray:
