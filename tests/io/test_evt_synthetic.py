@@ -154,13 +154,17 @@ def test_memory_is_bounded_by_chunk_size(tmp_path):
     ev = synthetic_events(400_000, seed=6)
     path = tmp_path / "big.raw"
     path.write_bytes(raw_header_bytes("evt2", 640, 480) + encode_evt2(ev))
-    file_mb = path.stat().st_size / 1e6
-    ev = None  # keep only the file
+    file_bytes = path.stat().st_size  # ~2 MB
+    del ev  # keep only the file
+    chunk = 2000
+    for _ in open_events(path, chunk_events=chunk):  # warm-up: numba loads its kernels
+        pass
     tracemalloc.start()
     n = 0
-    for chunk in open_events(path, chunk_events=10_000):
-        n += chunk.shape[0]
+    for part in open_events(path, chunk_events=chunk):
+        n += part.shape[0]
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert n == 400_000
-    assert peak / 1e6 < 1.5 < file_mb  # a few 10k-event chunks, not the 1.7 MB file
+    # a bounded number of chunks in flight (look-ahead, carry, re-chunking), not the file
+    assert peak < 25 * chunk * EVENT_DTYPE.itemsize < file_bytes / 3
