@@ -154,7 +154,7 @@ def load_labelled_scene(
         "width": int(w),
         "height": int(h),
     }
-    for key in ("seed", "preset", "spec", "duration_s", "version", "aemot_version"):
+    for key in ("seed", "preset", "duration_s", "generator", "format", "aemot_version"):
         if key in meta:
             info[key] = meta[key]
     return LabelledScene(events, labels.astype(np.int64), int(w), int(h), info["name"], info)

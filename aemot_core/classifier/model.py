@@ -399,9 +399,15 @@ class PatchClassifier:
         Returns
         -------
         numpy.ndarray
-            float32, shape ``(n,)``, probabilities in [0, 1].
+            float32, shape ``(n,)``, probabilities in [0, 1]. An all-zero patch (no events
+            since the patch was last emptied) carries no evidence of an object and gets 0
+            whatever the network says (the C++ reference also answers "not an object" there,
+            by way of a NaN input, reference-algorithm §15 B3).
         """
-        return self.predict_normalised(normalize_patches(patches))
+        z = normalize_patches(patches)
+        prob = self.predict_normalised(z)
+        prob[~z.any(axis=1)] = 0.0
+        return prob
 
     __call__ = predict
 

@@ -14,6 +14,7 @@ Procedure (:func:`train_classifier`), all seeded:
 2. weight the classes to balance them (the loss is per-class averaged);
 3. run Adam epochs (``partial_fit``), keep the weights of the epoch with the lowest
    validation log-loss, stop after ``patience`` epochs without improvement;
+   (optionally showing each patch under a random centre-preserving symmetry each epoch);
 4. choose the decision threshold on the validation set (``threshold_rule``);
 5. report accuracy (at the threshold and at 0.5), ROC-AUC, precision and recall on the test
    set, which played no part in 3 or 4;
@@ -74,6 +75,11 @@ class TrainSettings:
         precision is >= 0.9), or a number in (0, 1) given as a string, used as is.
     n_threads : int
         BLAS threads during training.
+    augment : bool
+        Each epoch, show every training patch under a random one of the 16 symmetries that
+        keep the track centre ([14, 14]) fixed: 4 rotations x transpose x polarity sign
+        (:func:`augment_patches`). Objects and clutter move in every direction and come in
+        both contrasts, so the class does not change; validation and test are not augmented.
     """
 
     seed: int = 0
@@ -86,6 +92,7 @@ class TrainSettings:
     l2: float = 1e-4
     threshold_rule: str = "youden"
     n_threads: int = 1
+    augment: bool = True
 
     def __post_init__(self) -> None:
         if not (0 < self.test_fraction < 0.5 and 0 < self.val_fraction < 0.5):
@@ -167,6 +174,44 @@ def group_split(
             part_of_group[g[cum < bounds[k]]] = k
     part = part_of_group[inv]
     return [np.flatnonzero(part == k) for k in range(len(fractions) + 1)]
+
+
+def augment_patches(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Apply one of 16 centre-preserving symmetries to each normalised patch.
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        float32 ``(n, 784)`` normalised patches (row-major 28×28, centre at [14, 14]).
+    codes : numpy.ndarray
+        int ``(n,)`` in [0, 16): bits 0-1 = number of quarter turns, bit 2 = transpose,
+        bit 3 = polarity sign flip. Code 0 is the identity.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 ``(n, 784)``.
+
+    Notes
+    -----
+    The patch spans offsets -14..+13 around the centre, so a plain ``numpy.rot90`` would move
+    the centre to [14, 13]; the index map ``i -> (28 - i) mod 28`` reverses offsets and keeps
+    it, wrapping the single row/column at offset -14 (rarely non-zero) onto itself.
+    """
+    a = z.reshape(-1, 28, 28)
+    out = np.empty_like(a)
+    rev = (28 - np.arange(28)) % 28  # offset d -> -d around index 14
+    for code in np.unique(codes):
+        sel = np.flatnonzero(codes == code)
+        b = a[sel]
+        if code & 4:
+            b = b.transpose(0, 2, 1)
+        for _ in range(int(code) & 3):  # quarter turn: (r, c) -> (c, -r)
+            b = b.transpose(0, 2, 1)[:, :, rev]
+        if code & 8:
+            b = -b
+        out[sel] = b
+    return out.reshape(-1, 784)
 
 
 def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
@@ -315,8 +360,11 @@ def train_classifier(
     with threadpool_limits(limits=settings.n_threads), warnings.catch_warnings():
         # partial_fit does exactly one epoch per call; "did not converge" is expected.
         warnings.simplefilter("ignore", ConvergenceWarning)
+        aug_rng = np.random.default_rng([settings.seed, 1])
         for epoch in range(settings.max_epochs):
-            est.partial_fit(x_tr, y_tr, sample_weight=w_tr, classes=np.array([0, 1]))
+            x_ep = (augment_patches(x_tr, aug_rng.integers(0, 16, x_tr.shape[0]))
+                    if settings.augment else x_tr)
+            est.partial_fit(x_ep, y_tr, sample_weight=w_tr, classes=np.array([0, 1]))
             loss = _log_loss(y_va, est.predict_proba(x_va)[:, 1], w_va)
             history.append(round(loss, 5))
             if loss < best_loss - 1e-5:
@@ -402,3 +450,58 @@ def _metadata(ds: PatchDataset, s: TrainSettings, m: dict) -> dict[str, str]:
         "aemot_version": __version__,
         "python": platform.python_version(),
     }
+
+
+def _trim(obj: object, limit: int = 50) -> object:
+    """Shorten long lists (e.g. thousands of PNG file names) for the JSON card."""
+    if isinstance(obj, dict):
+        return {k: _trim(v, limit) for k, v in obj.items()}
+    if isinstance(obj, list):
+        if len(obj) > limit:
+            return [_trim(v, limit) for v in obj[:limit]] + [f"... {len(obj) - limit} more"]
+        return [_trim(v, limit) for v in obj]
+    return obj
+
+
+def write_model_card(model_path, result: TrainResult, ds: PatchDataset, metadata: dict):
+    """Write ``MODEL.json`` next to a model: metadata, metrics and the dataset provenance.
+
+    Parameters
+    ----------
+    model_path : str or pathlib.Path
+        The ``.onnx`` file; the card gets the same name with ``.json``.
+    result : TrainResult
+        The training result (metrics).
+    ds : PatchDataset
+        The training dataset (its provenance is copied, long lists shortened).
+    metadata : dict
+        The model's ``metadata_props``.
+
+    Returns
+    -------
+    pathlib.Path
+        The card written.
+    """
+    from pathlib import Path
+
+    model_path = Path(model_path)
+    m = result.metrics
+    prov = dict(ds.provenance)
+    # The tracker configuration is large: keep one copy (the first), not one per scene.
+    parts = [dict(p) for p in prov.get("parts", [])]
+    configs = [prov.pop("config", None)] + [p.pop("config", None) for p in parts]
+    config = next((c for c in configs if c is not None), None)
+    if parts:
+        prov["parts"] = parts
+    if config is not None:
+        prov["config"] = config
+    card = {
+        "model": model_path.name,
+        "metadata": metadata,
+        "metrics": {k: v for k, v in m.items() if k != "val_loss_history"},
+        "val_loss_history": m["val_loss_history"],
+        "dataset_provenance": _trim(prov),
+    }
+    card_path = model_path.with_suffix(".json")
+    card_path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return card_path

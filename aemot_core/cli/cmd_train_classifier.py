@@ -43,7 +43,7 @@ def command(datasets: tuple[Path, ...], output: Path, seed: int, max_epochs: int
     from aemot_core.classifier.dataset import PatchDataset, load_dataset
     from aemot_core.classifier.model import PatchClassifier, save_model
     from aemot_core.classifier.normalize import normalize_patches
-    from aemot_core.classifier.train import TrainSettings, train_classifier
+    from aemot_core.classifier.train import TrainSettings, train_classifier, write_model_card
     from aemot_core.errors import AemotError
 
     try:
@@ -78,25 +78,5 @@ def command(datasets: tuple[Path, ...], output: Path, seed: int, max_epochs: int
         f"model max |diff| {diff:.2e}"
     )
     if card:
-        card_path = output.with_suffix(".json")
-        card_data = {
-            "model": output.name,
-            "metadata": clf.metadata,
-            "metrics": {k: v for k, v in m.items() if k != "val_loss_history"},
-            "val_loss_history": m["val_loss_history"],
-            "dataset_provenance": _trim(ds.provenance),
-        }
-        card_path.write_text(json.dumps(card_data, indent=2, sort_keys=True) + "\n",
-                             encoding="utf-8")
+        card_path = write_model_card(output, res, ds, clf.metadata)
         click.echo(f"wrote {card_path}")
-
-
-def _trim(obj: object, limit: int = 50) -> object:
-    """Shorten long lists (e.g. thousands of PNG file names) for the JSON card."""
-    if isinstance(obj, dict):
-        return {k: _trim(v, limit) for k, v in obj.items()}
-    if isinstance(obj, list):
-        if len(obj) > limit:
-            return [_trim(v, limit) for v in obj[:limit]] + [f"... {len(obj) - limit} more"]
-        return [_trim(v, limit) for v in obj]
-    return obj

@@ -21,10 +21,17 @@ from aemot_core.errors import ModelError
 
 def test_export_round_trip_matches_training_model(trained, model_file):
     patches, _ = labelled_patches(300, 300, seed=99)
-    ref = trained.estimator.predict_proba(normalize_patches(patches))[:, 1]
-    got = PatchClassifier(model_file).predict(patches)
+    z = normalize_patches(patches)
+    ref = trained.estimator.predict_proba(z)[:, 1]
+    clf = PatchClassifier(model_file)
+    got = clf.predict_normalised(z)
     assert got.dtype == np.float32 and got.shape == (600,)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    # predict = normalise + the same network (empty patches are forced to 0 on purpose)
+    full = clf.predict(patches)
+    nonempty = z.any(axis=1)
+    assert (~nonempty).sum() > 0 and (full[~nonempty] == 0).all()
+    np.testing.assert_allclose(full[nonempty], ref[nonempty], rtol=0, atol=1e-5)
     # The probabilities are not degenerate (the test would pass trivially on a constant).
     assert ref.min() < 0.1 and ref.max() > 0.9
 
@@ -64,8 +71,10 @@ def test_inference_separates_synthetic_classes_and_handles_edge_batches(model_fi
     prob = clf(patches)
     assert ((prob >= clf.threshold) == (labels == 1)).mean() > 0.95
     assert clf.predict(np.zeros((0, 28, 28), np.float32)).shape == (0,)
-    empty = clf.predict(np.zeros((2, 28, 28), np.float32))
-    assert np.isfinite(empty).all()
+    mixed = np.concatenate([np.zeros((2, 28, 28), np.float32), patches[:3]])
+    prob_mixed = clf.predict(mixed)
+    assert prob_mixed[:2].tolist() == [0.0, 0.0]  # no events, no object
+    np.testing.assert_allclose(prob_mixed[2:], prob[:3], atol=1e-6)
 
 
 def test_metadata_records_training(model_file, trained):
