@@ -107,3 +107,80 @@ def gate_value(x, xi, sigma, form="inverse"):
     Li = np.linalg.inv(Lam)
     M = Li if form == "inverse" else Li @ Li
     return float(e @ M @ e)
+
+
+# ----------------------------------------------------------------------------- additions (tests)
+
+def flow_direction_gated(sae_t_us, sae_init, x, y, t_us, half, alpha_s, min_contrib):
+    """Spec §3.2-3.3: the direction, or None when a gate fails.
+
+    Gates: the whole (2 half + 1)² window must lie inside the image, and at least
+    ``min_contrib`` initialised pixels (centre included) must lie in it.
+    """
+    h, w = sae_init.shape
+    if not (half <= x <= w - 1 - half and half <= y <= h - 1 - half):
+        return None
+    n_init = int(np.asarray(sae_init[y - half:y + half + 1, x - half:x + half + 1]).astype(bool).sum())
+    if n_init < min_contrib:
+        return None
+    return flow_direction(sae_t_us, sae_init, x, y, t_us, half, alpha_s)
+
+
+def anisotropy(sae_t_us, sae_init, x, y, t_us, half, alpha_s):
+    """1 - λ_min/λ_max of the regression moment matrix M₁ (spec §3.3, optional guard)."""
+    M = np.zeros((2, 2))
+    for dy in range(-half, half + 1):
+        for dx in range(-half, half + 1):
+            if (dx, dy) == (0, 0) or not sae_init[y + dy, x + dx]:
+                continue
+            w = math.exp(-2 * alpha_s * (t_us - sae_t_us[y + dy, x + dx]) * 1e-6)
+            M += w * np.outer([dx, dy], [dx, dy])
+    vals = np.linalg.eigvalsh(M)
+    return 0.0 if vals[1] <= 0 else 1.0 - max(vals[0], 0.0) / vals[1]
+
+
+def count_directions(flow_set, x, y, half):
+    """n_D of spec §3.4: neighbours holding a direction, centre excluded."""
+    win = np.asarray(flow_set[y - half:y + half + 1, x - half:x + half + 1]).astype(bool)
+    return int(win.sum()) - int(bool(flow_set[y, x]))
+
+
+def aligned_velocity_noise(v, q_v, r, mode):
+    """Spec §5.2 velocity block Q_v in its eigen form (written independently of the code's).
+
+    ``aligned_reference`` (REF quirk, N = vvᵀ/|v|):
+    Q_v = q_v [((2r - 1)|v| + (1 - r)) ûûᵀ + (1 - r) û⊥û⊥ᵀ];
+    ``aligned_projector`` (N = vvᵀ/|v|²): Q_v = q_v [r ûûᵀ + (1 - r) û⊥û⊥ᵀ].
+    """
+    v = np.asarray(v, float)
+    speed = float(np.hypot(v[0], v[1]))
+    u = v / speed
+    up = np.array([-u[1], u[0]])
+    if mode == "aligned_reference":
+        along = (2 * r - 1) * speed + (1 - r)
+    elif mode == "aligned_projector":
+        along = r
+    else:
+        raise ValueError(mode)
+    return q_v * (along * np.outer(u, u) + (1 - r) * np.outer(up, up))
+
+
+def ekf_predict_aligned(x, P, dt, qdiag, q_v, r, mode):
+    """Prediction with the velocity block of Q replaced by :func:`aligned_velocity_noise`."""
+    F = np.eye(10)
+    F[0, 2] = F[1, 3] = F[6, 7] = dt
+    Q = np.diag(np.asarray(qdiag, float))
+    Q[2:4, 2:4] = aligned_velocity_noise(x[2:4], q_v, r, mode)
+    return F @ x, F @ P @ F.T + Q * dt
+
+
+def body_residual(x, xi, sigma):
+    """u = R(θ)ᵀ (ξ - σΔ - p), the body-frame residual pushed into the G ring buffer."""
+    return rot(x[6]).T @ (np.asarray(xi, float) - sigma * x[8:10] - x[0:2])
+
+
+def canonical_shape(l1, l2, th):
+    """(major, minor, θ in [0, π)) describing the same ellipse."""
+    if l1 < l2:
+        l1, l2, th = l2, l1, th + math.pi / 2
+    return l1, l2, th % math.pi
