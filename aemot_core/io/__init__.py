@@ -207,6 +207,35 @@ def detect_format(path: str | os.PathLike) -> str:
     )
 
 
+#: Formats that cannot store a sensor size; for them a JSON sidecar is consulted.
+_SIDECAR_FORMATS = ("npy", "npz", "csv")
+
+
+def _size_from_sidecar(src: EventSource) -> None:
+    """Take width/height from ``<stem>.json`` or ``meta.json`` beside a NumPy/CSV file.
+
+    ``events.npy`` + ``meta.json`` (with integer ``width`` and ``height``) is the common form
+    of the shared recordings and of ``aemot simulate`` scenes, so ``aemot track events.npy``
+    works without ``--width/--height``. Used only when the file itself has no size.
+    """
+    import json
+
+    for candidate in (src.path.with_suffix(".json"), src.path.parent / "meta.json"):
+        if candidate == src.path or not candidate.is_file():
+            continue
+        try:
+            meta = json.loads(candidate.read_text(encoding="utf-8"))
+        except (OSError, ValueError, UnicodeDecodeError):
+            logger.debug("%s: unreadable sidecar %s ignored", src.path, candidate)
+            continue
+        w = meta.get("width") if isinstance(meta, dict) else None
+        h = meta.get("height") if isinstance(meta, dict) else None
+        if isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0:
+            src.width, src.height, src.size_source = w, h, f"sidecar {candidate.name}"
+            logger.info("%s: sensor size %dx%d from %s", src.path, w, h, candidate)
+            return
+
+
 def _looks_like_text(head: bytes) -> bool:
     if b"\x00" in head:
         return False
@@ -238,7 +267,9 @@ def open_events(
         Event file (any format of :data:`FORMATS`) or ROS 2 bag folder.
     width, height : int, optional
         Sensor size in pixels. Used when the file has none; when given, they override the
-        header (a warning is logged if they disagree).
+        header (a warning is logged if they disagree). A ``.npy``/``.npz``/CSV file without
+        a size takes it from ``<stem>.json`` or ``meta.json`` beside it, if that has integer
+        ``width`` and ``height`` (the layout of the shared recordings and simulated scenes).
     chunk_events : int
         Events per chunk yielded by iterating the source (the last one may be shorter);
         memory use is a small multiple of ``chunk_events * 13`` bytes.
@@ -275,6 +306,9 @@ def open_events(
     elif fmt.startswith("rosbag"):
         kwargs = {"topic": topic}
     src = cls(Path(path), int(chunk_events), **kwargs)
+    src.size_source = "header" if src.width is not None and src.height is not None else None
+    if src.size_source is None and fmt in _SIDECAR_FORMATS and (width is None or height is None):
+        _size_from_sidecar(src)
     for key, value in (("width", width), ("height", height)):
         if value is None:
             continue
@@ -283,6 +317,7 @@ def open_events(
             logger.warning("%s: %s=%s given, header says %s; using %s",
                            path, key, value, header, value)
         setattr(src, key, int(value))
+        src.size_source = "argument"
     logger.debug("opened %r", src)
     return src
 
@@ -303,7 +338,8 @@ def read_events(path: str | os.PathLike, **kwargs) -> tuple[np.ndarray, dict]:
     events : numpy.ndarray
         :data:`EVENT_DTYPE`, sorted by ``t``.
     meta : dict
-        ``path``, ``format``, ``width``, ``height`` (int or None), ``n_events``.
+        ``path``, ``format``, ``width``, ``height`` (int or None), ``size_source``,
+        ``n_events``.
     """
     src = open_events(path, **kwargs)
     events = src.read_all()

@@ -382,6 +382,9 @@ class EventSource:
     n_events : int or None
         Number of events when the format stores it (npy, npz, DAT, HDF5), else None
         (known only after a full pass).
+    size_source : str or None
+        Where ``width``/``height`` came from: ``"header"``, ``"argument"``,
+        ``"sidecar meta.json"`` (NumPy/CSV only), or None when unknown.
     """
 
     format: str = "?"
@@ -398,6 +401,7 @@ class EventSource:
         self.width = width
         self.height = height
         self.n_events: int | None = None
+        self.size_source: str | None = None
 
     # -- to be provided by each reader ------------------------------------------------
     def _blocks(self) -> Iterator[np.ndarray]:
@@ -443,12 +447,14 @@ class EventSource:
 
     @property
     def meta(self) -> dict:
-        """Metadata dict: ``path``, ``format``, ``width``, ``height``, ``n_events``."""
+        """Metadata dict: ``path``, ``format``, ``width``, ``height``, ``size_source``,
+        ``n_events``."""
         return {
             "path": str(self.path),
             "format": self.format,
             "width": self.width,
             "height": self.height,
+            "size_source": self.size_source,
             "n_events": self.n_events,
         }
 

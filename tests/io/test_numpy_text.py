@@ -185,3 +185,15 @@ def test_pack_events_numba_and_numpy_paths_agree():
                             for i in range(0, n, 100)])  # numpy path
     assert np.array_equal(big, small)
     assert set(np.unique(big["p"])) == {-1, 1}
+
+
+def test_sidecar_size_only_when_valid(tmp_path, events):
+    np.save(tmp_path / "ev.npy", events)
+    assert open_events(tmp_path / "ev.npy").width is None
+    (tmp_path / "meta.json").write_text('{"width": "640", "height": 480}')
+    assert open_events(tmp_path / "ev.npy").width is None  # not an integer: ignored
+    (tmp_path / "ev.json").write_text('{"width": 640, "height": 480}')
+    src = open_events(tmp_path / "ev.npy")
+    assert (src.width, src.height, src.size_source) == (640, 480, "sidecar ev.json")
+    src = open_events(tmp_path / "ev.npy", width=700, height=500)
+    assert (src.width, src.height, src.size_source) == (700, 500, "argument")

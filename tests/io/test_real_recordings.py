@@ -67,3 +67,13 @@ def test_given_size_overrides_header(caplog):
     src = open_events(path, width=2000, height=2000)
     assert (src.width, src.height) == (2000, 2000)
     assert "header says" in caplog.text
+
+
+def test_events_npy_takes_size_from_meta_json():
+    path = PATHS[0]
+    folder = path if path.is_dir() else path.parent
+    ref, meta = reference(path)
+    src = open_events(folder / "events.npy")
+    assert (src.width, src.height) == (meta["width"], meta["height"])
+    assert src.size_source == "sidecar meta.json"
+    assert np.array_equal(src.read_all(), ref)
