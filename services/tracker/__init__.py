@@ -1,1 +1,1 @@
-"""tracker service package."""
+"""Tracker service: events -> core tracker -> track updates, lifecycle events, patch requests."""

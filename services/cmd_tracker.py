@@ -1,0 +1,92 @@
+"""Track one camera's event stream from zenoh; publish track updates and lifecycle events.
+
+Subscribes to aemot/v1/<site>/<camera>/events, runs the tracker core, publishes
+.../tracks (batched samples) and .../lifecycle (at once, high priority), and sends patch
+requests to the live classifier workers, applying the verdicts deterministically (sync, as
+offline `aemot track`) or as soon as they arrive (asap).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from aemot_core.errors import AemotError
+from services.common.logs import setup_logging
+from services.common.runtime import cli_exit, run_service
+from services.common.transport import transport_options
+
+
+@click.command(name="tracker", context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--camera", default="cam0", envvar="AEMOT_CAMERA", show_envvar=True,
+              show_default=True, help="Camera id.")
+@click.option("--tracker-config", "core_config", type=click.Path(exists=True, dir_okay=False,
+              path_type=Path), default=None, help="Tracker configuration (YAML/TOML).")
+@click.option("--preset", default="bees", show_default=True, help="Configuration preset.")
+@click.option("--no-classifier", is_flag=True,
+              help="Validate candidates with the without-classifier rule (no patch requests).")
+@click.option("--verdict-mode", type=click.Choice(["sync", "asap"]), default="sync",
+              show_default=True,
+              help="sync: apply verdicts exactly where offline `aemot track` does (waits at "
+                   "window boundaries); asap: apply them when they arrive (live cameras).")
+@click.option("--verdict-delay", "verdict_delay_events", default=1000, show_default=True,
+              type=click.IntRange(0), help="D: verdict window in events (sync mode).")
+@click.option("--verdict-timeout", default=10.0, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
+              help="Longest wait for a window's verdicts (sync mode).")
+@click.option("--request-timeout", default=2.0, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
+              help="Per-request timeout before retrying on another worker.")
+@click.option("--max-in-flight", default=4, show_default=True, type=click.IntRange(1),
+              help="Requests in flight per worker.")
+@click.option("--publish-period-ms", default=10.0, show_default=True, type=click.FloatRange(0),
+              help="Track-update publish period (0 = after every event batch).")
+@click.option("--wait-workers", default=0, show_default=True, type=click.IntRange(0),
+              help="Wait for this many classifier workers before tracking.")
+@click.option("--wait-subscribers", default=0, show_default=True, type=click.IntRange(0),
+              help="Wait for this many track sinks before tracking.")
+@click.option("--wait-timeout", default=30.0, show_default=True,
+              type=click.FloatRange(min=0, min_open=True), help="Longest of those waits.")
+@click.option("--drain-timeout", default=30.0, show_default=True, type=click.FloatRange(0),
+              help="At end of stream: longest wait for verdicts and sink acknowledgements.")
+@click.option("--exit-on-eos", is_flag=True, help="Exit when the input stream ends.")
+@click.option("--width", type=click.IntRange(1, 65535), default=None,
+              help="Sensor width if the stream does not say.")
+@click.option("--height", type=click.IntRange(1, 65535), default=None,
+              help="Sensor height if the stream does not say.")
+@click.option("--tracker-impl", default="aemot_core.tracker:Tracker", show_default=True,
+              help="module:factory of the tracker core (plug-in point).")
+@click.option("--summary-json", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the shutdown summary to this JSON file.")
+@transport_options("tracker")
+def command(camera: str, core_config: Path | None, preset: str, no_classifier: bool,
+            verdict_mode: str, verdict_delay_events: int, verdict_timeout: float,
+            request_timeout: float, max_in_flight: int, publish_period_ms: float,
+            wait_workers: int, wait_subscribers: int, wait_timeout: float,
+            drain_timeout: float, exit_on_eos: bool, width: int | None, height: int | None,
+            tracker_impl: str, summary_json: Path | None, transport: Any, site: str,
+            instance_id: str, verbose: int, log_format: str) -> None:
+    """Track one camera's event stream from zenoh; publish track updates and lifecycle events."""
+    from services.tracker.service import TrackerServiceConfig, main
+
+    setup_logging(verbose, log_format, "tracker", instance_id)
+    try:
+        cfg = TrackerServiceConfig(
+            camera=camera, core_config=core_config, preset=preset,
+            validation="rule" if no_classifier else None, tracker_impl=tracker_impl,
+            width=width, height=height, verdict_mode=verdict_mode,
+            verdict_delay_events=verdict_delay_events, verdict_timeout_s=verdict_timeout,
+            request_timeout_s=request_timeout, max_in_flight=max_in_flight,
+            publish_period_ms=publish_period_ms, wait_workers=wait_workers,
+            wait_subscribers=wait_subscribers, wait_timeout_s=wait_timeout,
+            drain_timeout_s=drain_timeout, exit_on_eos=exit_on_eos)
+    except (AemotError, ValueError) as e:
+        raise click.UsageError(str(e)) from e
+    cli_exit(run_service(main, cfg, transport, "tracker", instance_id, site, camera,
+                         summary_json))
+
+
+if __name__ == "__main__":
+    command()

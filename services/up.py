@@ -1,0 +1,312 @@
+"""``aemot up``: the whole pipeline on one machine, started and stopped as one command.
+
+Spawns the services as separate programs (``python -m services.cmd_<role>``; never ``fork``
+after a zenoh session is open, zenoh-notes §5.2), on an embedded zenoh network: peer mode,
+explicit loopback endpoints only, multicast scouting off. The tracker listens on a free
+loopback port and is the hub; the sink, the workers and the source connect to it and listen on
+their own free loopback ports, so gossip meshes them directly (events and patches go peer to
+peer, through shared memory).
+
+Order: tracker (waits for the sink and ``workers`` workers), sink, workers, source (waits for
+the tracker). The source replays the file once and ends the stream; the tracker drains
+(``sync``: every verdict window closed; ``asap``: every outstanding verdict applied), publishes
+its end-of-stream markers and waits for the sink to acknowledge them; the sink closes its files.
+Then the workers get SIGINT. Each child logs to ``DIR/logs/<name>.log`` and writes its summary
+to ``DIR/logs/<name>.json``; ``DIR/summary.json`` gathers them.
+
+SIGINT/SIGTERM to ``aemot up`` stops the source first (it ends the stream with
+``reason=shutdown``, so the tracker still flushes what it processed and the sink closes complete
+files), then everything else; stragglers are killed after ``stop_timeout_s``.
+
+Exit code: 0 when every service exited 0 (also after SIGINT), else the first non-zero code.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.common.transport import free_port
+
+log = logging.getLogger(__name__)
+
+
+class UpConfig(BaseModel):
+    """Configuration of ``aemot up``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    input: Path
+    out_dir: Path
+    workers: int = Field(2, ge=0, le=64)
+    speed: str = "realtime"
+    no_classifier: bool = False
+    verdict_mode: Literal["sync", "asap"] = "sync"
+    verdict_delay_events: int = Field(1000, ge=0)
+    tracker_config: Path | None = None
+    preset: str = "bees"
+    width: int | None = None
+    height: int | None = None
+    camera: str = "cam0"
+    site: str = "local"
+    model: Path | None = None
+    constant: float | None = None
+    classifier_plugin: str | None = None
+    tracker_impl: str | None = None
+    formats: tuple[str, ...] = ("csv",)
+    publish_period_ms: float = 10.0
+    timeout_s: float | None = None
+    stop_timeout_s: float = 15.0
+    verbose: int = 0
+
+
+@dataclass
+class _Child:
+    name: str
+    role: str
+    proc: subprocess.Popen[bytes]
+    log: IO[bytes]
+    summary: Path
+    code: int | None = None
+
+
+class Pipeline:
+    """Spawn and supervise the services of one ``aemot up`` run."""
+
+    def __init__(self, cfg: UpConfig) -> None:
+        self.cfg = cfg
+        self.children: dict[str, _Child] = {}
+        self.port = free_port()
+        self.hub = f"tcp/127.0.0.1:{self.port}"
+        self.logs = cfg.out_dir / "logs"
+        self.stop = threading.Event()
+        self.stopping = False
+
+    def _spawn(self, name: str, role: str, args: list[str]) -> None:
+        self.logs.mkdir(parents=True, exist_ok=True)
+        summary = self.logs / f"{name}.json"
+        if summary.exists():
+            summary.unlink()
+        cmd = [sys.executable, "-m", f"services.cmd_{role}", *args,
+               "--site", self.cfg.site, "--id", name, "--summary-json", str(summary)]
+        if self.cfg.verbose:
+            cmd.append("-v")
+        if role != "tracker":
+            cmd += ["--connect", self.hub, "--listen", "tcp/127.0.0.1:0"]
+        else:
+            cmd += ["--listen", self.hub]
+        env = dict(os.environ)
+        # keep zenoh settings of the caller's environment from leaking into the embedded net
+        for var in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE",
+                    "AEMOT_ID", "ZENOH_CONFIG"):
+            env.pop(var, None)
+        fh = open(self.logs / f"{name}.log", "wb")
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+        self.children[name] = _Child(name, role, proc, fh, summary)
+        log.debug("started %s (pid %d): %s", name, proc.pid, " ".join(cmd))
+
+    def start(self) -> None:
+        """Start tracker, sink, workers and source, in that order."""
+        cfg = self.cfg
+        classify = not cfg.no_classifier and cfg.workers > 0
+        targs = ["--camera", cfg.camera, "--preset", cfg.preset, "--exit-on-eos",
+                 "--wait-subscribers", "1", "--verdict-mode", cfg.verdict_mode,
+                 "--verdict-delay", str(cfg.verdict_delay_events),
+                 "--publish-period-ms", str(cfg.publish_period_ms)]
+        if cfg.tracker_config is not None:
+            targs += ["--tracker-config", str(cfg.tracker_config)]
+        if cfg.no_classifier:
+            targs.append("--no-classifier")
+        elif classify:
+            targs += ["--wait-workers", str(cfg.workers)]
+        if cfg.tracker_impl:
+            targs += ["--tracker-impl", cfg.tracker_impl]
+        if cfg.width:
+            targs += ["--width", str(cfg.width)]
+        if cfg.height:
+            targs += ["--height", str(cfg.height)]
+        self._spawn("tracker", "tracker", targs)
+        sargs = ["--out-dir", str(cfg.out_dir), "--camera", cfg.camera, "--exit-on-eos", "1"]
+        for f in cfg.formats:
+            sargs += ["--format", f]
+        self._spawn("sink", "sink", sargs)
+        if not cfg.no_classifier:
+            for i in range(1, cfg.workers + 1):
+                wargs: list[str] = []
+                if cfg.model is not None:
+                    wargs += ["--model", str(cfg.model)]
+                if cfg.constant is not None:
+                    wargs += ["--constant", str(cfg.constant)]
+                if cfg.classifier_plugin:
+                    wargs += ["--classifier", cfg.classifier_plugin]
+                self._spawn(f"worker{i}", "classifier", wargs)
+        srcargs = [str(cfg.input), "--camera", cfg.camera, "--speed", cfg.speed,
+                   "--wait-timeout", "120"]
+        if cfg.width:
+            srcargs += ["--width", str(cfg.width)]
+        if cfg.height:
+            srcargs += ["--height", str(cfg.height)]
+        self._spawn("source", "source", srcargs)
+        log.info("pipeline up on %s: tracker, sink, %d worker(s), source <- %s (speed %s, "
+                 "verdicts %s)", self.hub, 0 if cfg.no_classifier else cfg.workers, cfg.input,
+                 cfg.speed, "rule" if cfg.no_classifier else cfg.verdict_mode)
+
+    def _poll(self) -> None:
+        for ch in self.children.values():
+            if ch.code is None:
+                rc = ch.proc.poll()
+                if rc is not None:
+                    ch.code = rc
+                    (log.info if rc == 0 else log.error)(
+                        "%s exited with code %d%s", ch.name, rc,
+                        "" if rc == 0 else f" (see {self.logs / (ch.name + '.log')})")
+
+    def _signal(self, names: list[str], sig: int) -> None:
+        for n in names:
+            ch = self.children.get(n)
+            if ch is not None and ch.code is None:
+                try:
+                    ch.proc.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+
+    def _wait(self, names: list[str], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self._poll()
+            if all(self.children[n].code is not None for n in names if n in self.children):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def shutdown(self, graceful: bool) -> None:
+        """Stop everything still running: source first, then the rest; kill stragglers."""
+        self.stopping = True
+        names = list(self.children)
+        workers = [n for n in names if n.startswith("worker")]
+        if graceful:
+            self._signal(["source"], signal.SIGINT)
+            self._wait(["source"], self.cfg.stop_timeout_s / 3)
+            self._wait(["tracker", "sink"], self.cfg.stop_timeout_s / 3)
+        self._signal(["source", "tracker", "sink"], signal.SIGINT)
+        self._wait(["source", "tracker", "sink"], self.cfg.stop_timeout_s / 3)
+        self._signal(workers, signal.SIGINT)
+        if not self._wait(names, self.cfg.stop_timeout_s / 3):
+            for n in names:
+                ch = self.children[n]
+                if ch.code is None:
+                    log.error("%s did not stop: killing it", n)
+                    ch.proc.kill()
+            self._wait(names, 5.0)
+
+    def run(self) -> int:
+        """Start, supervise until the run is complete (or stopped), shut down; return the code."""
+        t0 = time.monotonic()
+        self.start()
+        main_roles = ["source", "tracker", "sink"]
+        failed = False
+        try:
+            while not self.stop.is_set():
+                self._poll()
+                codes = {n: self.children[n].code for n in main_roles}
+                if any(c not in (None, 0) for c in codes.values()):
+                    failed = True
+                    break
+                if all(c == 0 for c in codes.values()):
+                    break
+                if self.cfg.timeout_s is not None and time.monotonic() - t0 > self.cfg.timeout_s:
+                    log.error("run timed out after %.0f s", self.cfg.timeout_s)
+                    failed = True
+                    break
+                self.stop.wait(0.1)
+        finally:
+            self.shutdown(graceful=self.stop.is_set() or failed)
+            for ch in self.children.values():
+                ch.log.close()
+        elapsed = time.monotonic() - t0
+        code = 0
+        for ch in self.children.values():
+            if ch.code is None or ch.code == 0:
+                continue
+            if ch.code < 0 and ch.role == "classifier":
+                # a worker killed from outside: the tracker retried its requests elsewhere
+                log.warning("%s was killed by signal %d during the run", ch.name, -ch.code)
+                continue
+            if code == 0:
+                code = ch.code if ch.code > 0 else 1
+        self.write_summary(elapsed, code)
+        return code
+
+    def write_summary(self, elapsed: float, code: int) -> dict[str, Any]:
+        """Gather the children's summaries into ``DIR/summary.json`` and log the headline."""
+        services: dict[str, Any] = {}
+        for ch in self.children.values():
+            try:
+                services[ch.name] = json.loads(ch.summary.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                services[ch.name] = {"exit_code": ch.code, "summary": None}
+        src = (services.get("source") or {}).get("summary") or {}
+        trk = (services.get("tracker") or {}).get("summary") or {}
+        snk = (services.get("sink") or {}).get("summary") or {}
+        headline = {
+            "exit_code": code, "elapsed_s": round(elapsed, 3), "input": str(self.cfg.input),
+            "events_sent": src.get("events"), "events_tracked": trk.get("events"),
+            "events_missing": trk.get("events_missing"),
+            "replay_events_per_s": src.get("events_per_s"),
+            "samples": snk.get("samples"), "lifecycle": snk.get("lifecycle"),
+            "latency_ms_p50": snk.get("latency_ms_p50"), "latency_ms_p99": snk.get("latency_ms_p99"),
+            "verdicts_applied": trk.get("verdicts_applied"),
+            "verdicts_late": trk.get("verdicts_late"),
+            "verdicts_failed": trk.get("verdicts_failed"),
+            "verdicts_per_worker": trk.get("verdicts_per_worker"),
+            "tracks_csv": str(self.cfg.out_dir / "tracks.csv"),
+            "lifecycle_csv": str(self.cfg.out_dir / "lifecycle.csv"),
+        }
+        out = {"run": headline, "config": json.loads(self.cfg.model_dump_json()),
+               "services": services}
+        self.cfg.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.cfg.out_dir / "summary.json").write_text(
+            json.dumps(out, indent=2, default=str) + "\n", encoding="utf-8")
+        log.info("aemot up done in %.1f s (exit %d): %s events sent, %s tracked, %s samples, "
+                 "%s lifecycle rows, latency p50 %s ms p99 %s ms, verdicts per worker %s -> %s",
+                 elapsed, code, headline["events_sent"], headline["events_tracked"],
+                 headline["samples"], headline["lifecycle"], headline["latency_ms_p50"],
+                 headline["latency_ms_p99"], headline["verdicts_per_worker"], self.cfg.out_dir)
+        return out
+
+
+def run_up(cfg: UpConfig) -> int:
+    """Run the pipeline with SIGINT/SIGTERM forwarding; return the exit code."""
+    pipe = Pipeline(cfg)
+    old = {}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if pipe.stop.is_set():
+            log.warning("second %s: killing the pipeline", signal.Signals(signum).name)
+            for ch in pipe.children.values():
+                if ch.proc.poll() is None:
+                    ch.proc.kill()
+            return
+        log.info("%s: stopping the pipeline", signal.Signals(signum).name)
+        pipe.stop.set()
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    try:
+        return pipe.run()
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
