@@ -29,3 +29,38 @@ def _pack_kernel(x, y, p, t, out):
         out[i].y = y[i]
         out[i].p = 1 if p[i] > 0 else -1
         out[i].t = t[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan_kernel(ev):
+    """One pass over an EVENT_DTYPE array: (max x, max y, sorted by t?, min t).
+
+    Replaces four numpy passes over the strided fields of the packed dtype (bounds check,
+    sort check, look-ahead minimum) with one; ``ev`` must be non-empty.
+
+    Returns
+    -------
+    max_x, max_y : int
+    is_sorted : bool
+        True when ``t`` is non-decreasing.
+    t_min : int
+        Smallest timestamp (µs).
+    """
+    mx = 0
+    my = 0
+    t_prev = ev[0].t
+    t_min = t_prev
+    ok = True
+    for i in range(ev.size):
+        e = ev[i]
+        if e.x > mx:
+            mx = e.x
+        if e.y > my:
+            my = e.y
+        t = e.t
+        if t < t_prev:
+            ok = False
+        if t < t_min:
+            t_min = t
+        t_prev = t
+    return mx, my, ok, t_min

@@ -250,6 +250,7 @@ class EvtStreamDecoder:
         self.chunk_events = max(int(chunk_events), 64)
         self.state = new_state()
         self._tail = b""
+        self._events_per_word = 1.0
 
     @property
     def byte_offset_base(self) -> int:
@@ -279,9 +280,15 @@ class EvtStreamDecoder:
         else:
             start = 0
             while start < words.size:
-                cap = min(self.chunk_events, 12 * (words.size - start)) + _MAX_EVENTS_PER_WORD
+                # Size the buffer from the events-per-word ratio seen so far (+25 %), so it
+                # is neither mostly empty nor refilled often; the kernel stops when it is full.
+                guess = int((words.size - start) * self._events_per_word * 1.25) + 64
+                cap = min(self.chunk_events, guess) + _MAX_EVENTS_PER_WORD
                 out = np.empty(cap, dtype=EVENT_DTYPE)
+                first = start
                 n, start = _evt3_decode(words, start, self.state, out)
+                if start > first:
+                    self._events_per_word = min(max(n / (start - first), 0.01), 12.0)
                 if n:
                     yield out[:n] if n * 2 > cap else copy_events(out[:n])
         self.check()

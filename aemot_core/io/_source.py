@@ -266,8 +266,20 @@ def rechunk(blocks: Iterable[np.ndarray], chunk_events: int) -> Iterator[np.ndar
         )
 
 
-def _is_sorted(t: np.ndarray) -> bool:
-    return bool(t.size < 2 or np.all(t[1:] >= t[:-1]))
+def scan_events(ev: np.ndarray) -> tuple[int, int, bool, int]:
+    """Return (max x, max y, sorted by t?, min t) of a non-empty EVENT_DTYPE array.
+
+    One numba pass for arrays of at least ``_PACK_NUMBA_MIN`` events (numpy on the strided
+    fields of the packed dtype needs four, ~3x slower), numpy below that.
+    """
+    if ev.shape[0] >= _PACK_NUMBA_MIN:
+        from aemot_core.io._pack import _scan_kernel
+
+        mx, my, ok, t_min = _scan_kernel(ev)
+        return int(mx), int(my), bool(ok), int(t_min)
+    t = ev["t"]
+    return (int(ev["x"].max()), int(ev["y"].max()), bool(np.all(t[1:] >= t[:-1])),
+            int(t.min()))
 
 
 def ordered_chunks(
@@ -303,10 +315,10 @@ def ordered_chunks(
     n_reordered_chunks = 0
     pending: np.ndarray | None = None
 
-    def release(head: np.ndarray, lookahead_min: int | None):
+    def release(head: np.ndarray, head_sorted: bool, lookahead_min: int | None):
         """Sort ``head`` (carry + one raw chunk) and split at ``lookahead_min``."""
         nonlocal last_t, n_reordered_chunks
-        if not _is_sorted(head["t"]):
+        if not head_sorted:
             t = head["t"]
             back = np.maximum.accumulate(t) - t
             worst = int(np.argmax(back))
@@ -335,19 +347,28 @@ def ordered_chunks(
             last_t = int(out["t"][-1])
         return out, rest
 
+    def head_of(carry: np.ndarray, pending: np.ndarray, pending_sorted: bool):
+        """carry + pending, and whether that is sorted (carry is sorted and <= pending)."""
+        if not carry.size:
+            return pending, pending_sorted
+        head = concat_events([carry, pending])
+        return head, pending_sorted and int(carry["t"][-1]) <= int(pending["t"][0])
+
     def emit(raw_chunks: Iterator[np.ndarray]):
         nonlocal carry, pending, n_seen
+        pending_sorted = True
         for chunk in raw_chunks:
+            _, _, chunk_sorted, chunk_min = scan_events(chunk)
             if pending is not None:
-                head = concat_events([carry, pending]) if carry.size else pending
-                out, carry = release(head, int(chunk["t"].min()))
+                head, head_sorted = head_of(carry, pending, pending_sorted)
+                out, carry = release(head, head_sorted, chunk_min)
                 if out.size:
                     yield out
             n_seen += pending.size if pending is not None else 0
-            pending = chunk
+            pending, pending_sorted = chunk, chunk_sorted
         if pending is not None:
-            head = concat_events([carry, pending]) if carry.size else pending
-            out, carry = release(head, None)
+            head, head_sorted = head_of(carry, pending, pending_sorted)
+            out, carry = release(head, head_sorted, None)
             if out.size:
                 yield out
 
@@ -414,9 +435,12 @@ class EventSource:
         w, h = self.width, self.height
         n = 0
         for block in self._blocks():
-            if w is not None and h is not None and block.size and (
-                int(block["x"].max()) >= w or int(block["y"].max()) >= h
-            ):
+            if w is None or h is None or not block.size:
+                n += block.size
+                yield block
+                continue
+            mx, my, _, _ = scan_events(block)
+            if mx >= w or my >= h:
                 bad = int(np.flatnonzero((block["x"] >= w) | (block["y"] >= h))[0])
                 raise FormatError(
                     f"{self.path}: event {n + bad} (file order) lies outside the {w}x{h} "
