@@ -1,0 +1,543 @@
+"""Numba kernels of the event-camera renderer (private; called by :mod:`aemot_core.sim.renderer`).
+
+Pixel model (per pixel, log intensity ``L = log(max(I, min_intensity))``):
+
+* each pixel holds a reference level ``ref`` and fires an ON event when ``L - ref >= c_on`` and
+  an OFF event when ``ref - L >= c_off`` (``c_on``, ``c_off`` per pixel, with mismatch);
+  after an event ``ref`` moves by exactly one threshold, so a large change gives several events;
+* between two evaluations of a pixel ``L`` is linear in time, so each threshold crossing gets
+  its own interpolated timestamp (floored to the µs);
+* refractory period: after an event the pixel is held in reset for ``refr_us``; while held, the
+  reference follows the input, and on release it equals the input (changes during the dead
+  time are lost, as in a real DVS pixel);
+* a pixel is evaluated only when its input can change: inside an object's bounding box (this
+  step or the previous one) every ``step_us``, and in the foliage's active area every
+  ``foliage.dt_us`` (the foliage layer is linear in time in between). Everything else is
+  static and silent (its noise is added statistically by the renderer).
+
+Labels: during each evaluation the top-most object whose coverage at the pixel is at least
+``own_thr`` owns the pixel; an event is labelled with the owner now, or else with the owner at
+the pixel's previous evaluation (the trailing edge of an object that just left), else 0.
+
+Kernels follow the project's numba practice: arrays and scalars in, the caller owns the state,
+no Python objects; output buffers grow inside the kernel (doubling) and are returned trimmed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Wing geometry relative to the body semi-major axis a: wing semi-axes and centre offset
+#: (along the minor axis, from the body edge).
+WING_A = 0.55
+WING_B = 0.45
+WING_OFFSET = 0.36
+
+
+
+
+@njit(cache=True, inline="always")
+def _ellipse_alpha(u, v, ia, ib, r_out2, r_in2, inv_w):
+    """Coverage in [0, 1] of an ellipse with a soft outline, at body-frame offset (u, v) px.
+
+    ``ia = 1/a``, ``ib = 1/b``. Uses the first-order signed distance ``(r - 1) / |grad r|`` to the
+    outline, ``r = sqrt((u/a)^2 + (v/b)^2)``, with a linear ramp of width ``1 / inv_w`` px centred
+    on it. ``r_out2 = (1 + w/(2b))^2`` and ``r_in2 = (1 - w/(2b))^2`` (0 if negative) bound the ramp
+    (|grad r| lies in [1/a, 1/b]), so most pixels need no square root.
+    """
+    ua = u * ia
+    vb = v * ib
+    r2 = ua * ua + vb * vb
+    if r2 >= r_out2:
+        return 0.0
+    if r2 <= r_in2:
+        return 1.0
+    r = math.sqrt(r2)
+    g = math.sqrt(ua * ua * ia * ia + vb * vb * ib * ib) / r
+    al = 0.5 - (r - 1.0) / g * inv_w
+    if al <= 0.0:
+        return 0.0
+    if al >= 1.0:
+        return 1.0
+    return al
+
+
+@njit(cache=True)
+def _ramp_bounds(b, edge_w):
+    """(r_out2, r_in2) for :func:`_ellipse_alpha` of an ellipse with semi-minor axis ``b``."""
+    ro = 1.0 + 0.5 * edge_w / b
+    ri = 1.0 - 0.5 * edge_w / b
+    if ri < 0.0:
+        ri = 0.0
+    return ro * ro, ri * ri
+
+
+@njit(cache=True)
+def _grow(ex, ey, ep, et, el, n, need):
+    """Return copies of the five output buffers with room for ``need`` more events."""
+    cap = max(2 * ex.shape[0], n + need)
+    nx = np.empty(cap, np.uint16)
+    ny = np.empty(cap, np.uint16)
+    npol = np.empty(cap, np.int8)
+    nt = np.empty(cap, np.int64)
+    nl = np.empty(cap, np.int32)
+    nx[:n] = ex[:n]
+    ny[:n] = ey[:n]
+    npol[:n] = ep[:n]
+    nt[:n] = et[:n]
+    nl[:n] = el[:n]
+    return nx, ny, npol, nt, nl
+
+
+@njit(cache=True)
+def _pixel_events(x, y, t0, l0, t1, l1, ref, con, coff, tblk, refr, max_ev, lab,
+                  ex, ey, ep, et, el, n):
+    """Emit the events of one pixel whose log intensity went linearly from (t0, l0) to (t1, l1).
+
+    The caller guarantees room for ``max_ev`` events at index ``n``.
+
+    Returns
+    -------
+    (n, ref, tblk) : int, float, float
+        New event count, reference level and end of the refractory hold (µs).
+    """
+    dt = t1 - t0
+    dl = l1 - l0
+    tc = t0
+    cnt = 0
+    while True:
+        if tblk > tc:
+            if tblk >= t1:
+                ref = l1
+                break
+            tc = tblk
+            ref = l0 + dl * (tc - t0) / dt
+        if l1 - ref >= con:
+            lv = ref + con
+            pol = 1
+        elif ref - l1 >= coff:
+            lv = ref - coff
+            pol = -1
+        else:
+            break
+        if cnt >= max_ev:
+            ref = l1
+            break
+        if dl != 0.0:
+            tcr = t0 + (lv - l0) / dl * dt
+        else:
+            tcr = t1
+        if tcr < tc:
+            tcr = tc
+        elif tcr > t1:
+            tcr = t1
+        ex[n] = x
+        ey[n] = y
+        ep[n] = pol
+        et[n] = np.int64(math.floor(tcr))
+        el[n] = lab
+        n += 1
+        cnt += 1
+        ref = lv
+        tblk = tcr + refr
+        tc = tcr
+    return n, ref, tblk
+
+
+@njit(cache=True)
+def _pixel_slow(xx, yy, t, c, prime, lab, iprev, tprev, ref, hi, lo, c_on, c_off, tblock,
+                refr_us, max_ev, min_int, ex, ey, ep, et, el, n):
+    """Full evaluation of one pixel with input ``c`` (linear) at time ``t``; returns n.
+
+    Called only off the fast path (see :func:`_sensor_pass`). Passing arrays to a non-inlined
+    numba function costs reference counting, so the common case never comes here.
+    """
+    ip = iprev[yy, xx]
+    if prime:
+        ref[yy, xx] += math.log(max(c, min_int)) - math.log(max(ip, min_int))
+    else:
+        n, r_new, tb_new = _pixel_events(
+            xx, yy, tprev[yy, xx], math.log(max(ip, min_int)), t, math.log(max(c, min_int)),
+            ref[yy, xx], c_on[yy, xx], c_off[yy, xx], tblock[yy, xx], refr_us, max_ev, lab,
+            ex, ey, ep, et, el, n)
+        ref[yy, xx] = r_new
+        tblock[yy, xx] = tb_new
+    r = ref[yy, xx]
+    hi[yy, xx] = math.exp(r + c_on[yy, xx])
+    lo[yy, xx] = math.exp(r - c_off[yy, xx])
+    iprev[yy, xx] = c
+    tprev[yy, xx] = t
+    return n
+
+
+@njit(cache=True)
+def _sensor_pass(j0, nd, dirty, W, prime, t, cur, iprev, tprev, ref, hi, lo, c_on, c_off,
+                 tblock, own, own_prev, refr_us, max_ev, min_int, ex, ey, ep, et, el, n):
+    """Run the pixel model on ``dirty[j0:nd]`` at time ``t``; stop early when the buffer is full.
+
+    Fast path without logarithms: a pixel whose input is unchanged, or that is not in its
+    refractory hold and whose input stays strictly between ``lo = exp(ref - c_off)`` and
+    ``hi = exp(ref + c_on)``, cannot fire; only its clock and input are updated.
+
+    Returns
+    -------
+    (n, j) : int, int
+        Events written so far and the first dirty index not processed (``nd`` when done).
+    """
+    cap = ex.shape[0]
+    for j in range(j0, nd):
+        p = dirty[j]
+        yy = p // W
+        xx = p - yy * W
+        c = cur[yy, xx]
+        if not prime:
+            if c == iprev[yy, xx]:
+                tprev[yy, xx] = t
+                continue
+            if tblock[yy, xx] <= tprev[yy, xx] and lo[yy, xx] < c < hi[yy, xx]:
+                iprev[yy, xx] = c
+                tprev[yy, xx] = t
+                continue
+        if n + max_ev > cap:
+            return n, j
+        lab = own[yy, xx]
+        if lab == 0:
+            lab = own_prev[yy, xx]
+        n = _pixel_slow(xx, yy, t, c, prime, lab, iprev, tprev, ref, hi, lo, c_on, c_off,
+                        tblock, refr_us, max_ev, min_int, ex, ey, ep, et, el, n)
+    return n, nd
+
+
+@njit(cache=True, inline="always")
+def _foliage_value(ry, rx, bgv, fpad, fbeta, fbl, fcos, fsin, ampx_g, ampy_g, sm, cm):
+    """Foliage layer intensity at rect pixel (ry, rx) for precomputed mode phases (see world)."""
+    dx = 0.0
+    dy = 0.0
+    for m in range(ampx_g.shape[0]):
+        cs = fcos[m, ry, rx]
+        sn = fsin[m, ry, rx]
+        dx += ampx_g[m] * (sm[m] * cs + cm[m] * sn)
+        dy += ampy_g[m] * (cm[m] * cs - sm[m] * sn)
+    sx = rx + fpad - dx
+    sy = ry + fpad - dy
+    ix = int(math.floor(sx))
+    iy = int(math.floor(sy))
+    wx = sx - ix
+    wy = sy - iy
+    beta = ((fbeta[iy, ix] * (1 - wx) + fbeta[iy, ix + 1] * wx) * (1 - wy)
+            + (fbeta[iy + 1, ix] * (1 - wx) + fbeta[iy + 1, ix + 1] * wx) * wy)
+    bl = ((fbl[iy, ix] * (1 - wx) + fbl[iy, ix + 1] * wx) * (1 - wy)
+          + (fbl[iy + 1, ix] * (1 - wx) + fbl[iy + 1, ix + 1] * wx) * wy)
+    return bgv * (1.0 - beta) + bl
+
+
+@njit(cache=True)
+def _foliage_modes(t_us, famp_x, famp_y, ffreq, fgust):
+    """Per-mode (amp_x * gust, amp_y * gust, sin, cos) at time ``t_us``."""
+    m_modes = famp_x.shape[0]
+    k = int(t_us // 1000.0)
+    if k > fgust.shape[0] - 1:
+        k = fgust.shape[0] - 1
+    g = fgust[k]
+    ax = np.empty(m_modes)
+    ay = np.empty(m_modes)
+    sm = np.empty(m_modes)
+    cm = np.empty(m_modes)
+    for m in range(m_modes):
+        ph = 2.0 * math.pi * ffreq[m] * t_us * 1e-6
+        sm[m] = math.sin(ph)
+        cm[m] = math.cos(ph)
+        ax[m] = famp_x[m] * g
+        ay[m] = famp_y[m] * g
+    return ax, ay, sm, cm
+
+
+@njit(cache=True)
+def _foliage_eval(t_us, bg, fx0, fy0, fw, fpad, fbeta, fbl, fcos, fsin, famp_x, famp_y,
+                  ffreq, fgust, factive, out):
+    """Write the foliage layer intensity at time ``t_us`` into ``out`` (rect coords, active px)."""
+    ax, ay, sm, cm = _foliage_modes(t_us, famp_x, famp_y, ffreq, fgust)
+    for j in range(factive.shape[0]):
+        idx = factive[j]
+        ry = idx // fw
+        rx = idx - ry * fw
+        out[ry, rx] = _foliage_value(ry, rx, bg[fy0 + ry, fx0 + rx], fpad, fbeta, fbl, fcos,
+                                     fsin, ax, ay, sm, cm)
+
+
+@njit(cache=True)
+def _foliage_pass(j0, t, t_next, mark, prime, bg, stamp, iprev, tprev, ref, hi, lo, c_on, c_off,
+                  tblock, own_prev, fx0, fy0, fw, fpad, fbeta, fbl, fcos, fsin, famp_x, famp_y,
+                  ffreq, fgust, factive, fa, fb, refr_us, max_ev, min_int,
+                  ex, ey, ep, et, el, n):
+    """Foliage-only pixels at a foliage sample time ``t`` (= the time of ``fb``).
+
+    For every active pixel not already evaluated this step (``stamp != mark``): run the pixel
+    model on ``fb`` (label 0); then, for every active pixel, shift ``fa <- fb`` and evaluate the
+    next sample ``fb <- F(t_next)`` (skipped when ``prime``, which instead primes the pixels on
+    ``fa``). Stops early when the buffer is full; returns ``(n, j)`` like :func:`_sensor_pass`.
+    """
+    cap = ex.shape[0]
+    ax, ay, sm, cm = _foliage_modes(t_next, famp_x, famp_y, ffreq, fgust)
+    for j in range(j0, factive.shape[0]):
+        idx = factive[j]
+        ry = idx // fw
+        rx = idx - ry * fw
+        yy = fy0 + ry
+        xx = fx0 + rx
+        if stamp[yy, xx] != mark:
+            own_prev[yy, xx] = 0
+            c = fa[ry, rx] if prime else fb[ry, rx]
+            if not prime and c == iprev[yy, xx]:
+                tprev[yy, xx] = t
+            elif not prime and tblock[yy, xx] <= tprev[yy, xx] and lo[yy, xx] < c < hi[yy, xx]:
+                iprev[yy, xx] = c
+                tprev[yy, xx] = t
+            else:
+                if n + max_ev > cap:
+                    return n, j
+                n = _pixel_slow(xx, yy, t, c, prime, 0, iprev, tprev, ref, hi, lo, c_on, c_off,
+                                tblock, refr_us, max_ev, min_int, ex, ey, ep, et, el, n)
+        if not prime:
+            fa[ry, rx] = fb[ry, rx]
+            fb[ry, rx] = _foliage_value(ry, rx, bg[yy, xx], fpad, fbeta, fbl, fcos, fsin,
+                                        ax, ay, sm, cm)
+    return n, factive.shape[0]
+
+
+@njit(cache=True)
+def _add_box(x0, y0, x1, y1, mark, stamp, dirty, nd, W, tiles, tile):
+    """Append the not-yet-marked pixels of a box to ``dirty`` and mark its tiles; return nd."""
+    if x1 <= x0 or y1 <= y0:
+        return nd
+    for yy in range(y0, y1):
+        for xx in range(x0, x1):
+            if stamp[yy, xx] != mark:
+                stamp[yy, xx] = mark
+                dirty[nd] = yy * W + xx
+                nd += 1
+    for ty in range(y0 // tile, (y1 - 1) // tile + 1):
+        for tx in range(x0 // tile, (x1 - 1) // tile + 1):
+            tiles[ty, tx] = mark
+    return nd
+
+
+@njit(cache=True)
+def _render_steps(s_begin, s_end, prime,
+                  bg, iprev, tprev, ref, hi, lo, c_on, c_off, tblock, stamp, own, own_prev, cur,
+                  best, dirty, tiles,
+                  fol_on, fx0, fy0, fw, fh, fpad, fbeta, fbl, fcos, fsin, famp_x, famp_y, ffreq,
+                  fgust, factive, fdt, fa, fb, fstate,
+                  ox, oy, oth, oalive, oa, ob, olum, wop, wfreq, wph, oid, ostep, ophase, obox,
+                  step_us, refr_us, edge_w, own_thr, max_ev, min_int, cap0):
+    """Render steps ``s_begin <= s < s_end`` (t = s * step_us) and return their events.
+
+    Objects are evaluated on their own sub-grid (every ``ostep[i]`` steps, at phase
+    ``ophase[i]``; chosen by the caller so that an object moves less than 1 px between its
+    evaluations): then the pixels of its previous and current bounding boxes are re-rendered.
+    An object that does not step but overlaps re-rendered pixels (coarse 16 px tiles, then the
+    exact pixel marks) is painted there too, so every evaluated pixel sees the full composite.
+    At foliage sample times every object touching the foliage rectangle steps.
+
+    With ``prime`` the step sets the pixel state (reference levels shifted with the input)
+    without emitting events; used once at t = 0.
+
+    Returns
+    -------
+    (x, y, p, t, label) : uint16, uint16, int8, int64, int32 arrays, unsorted in time
+    """
+    H, W = bg.shape
+    tile = 16
+    n_obj = ox.shape[0]
+    S = ox.shape[1]
+    ex = np.empty(cap0, np.uint16)
+    ey = np.empty(cap0, np.uint16)
+    ep = np.empty(cap0, np.int8)
+    et = np.empty(cap0, np.int64)
+    el = np.empty(cap0, np.int32)
+    n = 0
+    inv_w = 1.0 / edge_w
+    ext = 0.5 * edge_w + 1.0
+    pose = np.zeros((n_obj, 5))   # x, y, cos(theta), sin(theta), wing opacity now
+    nbox = np.zeros((n_obj, 4), np.int32)
+    mode = np.zeros(n_obj, np.int8)  # 0 skip, 1 step (full box), 2 paint marked pixels only
+    for s in range(s_begin, s_end):
+        t = s * step_us
+        mark = s + 1
+        nd = 0
+        k = int(t // 1000.0)
+        fr = (t - k * 1000.0) / 1000.0
+        if k >= S - 1:
+            k = S - 1
+            fr = 0.0
+        coarse = False
+        wl = 0.0
+        if fol_on:
+            if prime:
+                coarse = True
+            else:
+                coarse = t >= fstate[1] - 1e-6
+                wl = (t - fstate[0]) / (fstate[1] - fstate[0])
+                if wl > 1.0:
+                    wl = 1.0
+        for i in range(n_obj):
+            alive = oalive[i, k] and (fr == 0.0 or oalive[i, k + 1])
+            nbox[i, 0] = 0
+            nbox[i, 1] = 0
+            nbox[i, 2] = 0
+            nbox[i, 3] = 0
+            if alive:
+                if fr == 0.0:
+                    px = ox[i, k]
+                    py = oy[i, k]
+                    th = oth[i, k]
+                else:
+                    px = ox[i, k] * (1.0 - fr) + ox[i, k + 1] * fr
+                    py = oy[i, k] * (1.0 - fr) + oy[i, k + 1] * fr
+                    th = oth[i, k] * (1.0 - fr) + oth[i, k + 1] * fr
+                c = math.cos(th)
+                sn = math.sin(th)
+                a = oa[i]
+                b = ob[i]
+                hx = math.sqrt((a * c) ** 2 + (b * sn) ** 2)
+                hy = math.sqrt((a * sn) ** 2 + (b * c) ** 2)
+                w_now = 0.0
+                if wop[i] > 0.0:
+                    w_now = wop[i] * (0.5 + 0.5 * math.sin(2.0 * math.pi * wfreq[i] * t * 1e-6
+                                                           + wph[i]))
+                    reach = b + WING_OFFSET * a + WING_A * a
+                    hx = max(hx, reach)
+                    hy = max(hy, reach)
+                pose[i, 0] = px
+                pose[i, 1] = py
+                pose[i, 2] = c
+                pose[i, 3] = sn
+                pose[i, 4] = w_now
+                x0 = max(0, int(math.floor(px - hx - ext)))
+                x1 = min(W, int(math.floor(px + hx + ext)) + 1)
+                y0 = max(0, int(math.floor(py - hy - ext)))
+                y1 = min(H, int(math.floor(py + hy + ext)) + 1)
+                if x0 < x1 and y0 < y1:
+                    nbox[i, 0] = x0
+                    nbox[i, 1] = y0
+                    nbox[i, 2] = x1
+                    nbox[i, 3] = y1
+            had_box = obox[i, 2] > obox[i, 0]
+            has_box = nbox[i, 2] > nbox[i, 0]
+            step = prime or (s % ostep[i] == ophase[i]) or (had_box and not alive)
+            if coarse and not step:
+                for q in range(2):
+                    bx = obox[i] if q == 0 else nbox[i]
+                    if (bx[2] > bx[0] and bx[0] < fx0 + fw and bx[2] > fx0 and bx[1] < fy0 + fh
+                            and bx[3] > fy0):
+                        step = True
+            if step:
+                mode[i] = 1
+                nd = _add_box(obox[i, 0], obox[i, 1], obox[i, 2], obox[i, 3], mark, stamp,
+                              dirty, nd, W, tiles, tile)
+                nd = _add_box(nbox[i, 0], nbox[i, 1], nbox[i, 2], nbox[i, 3], mark, stamp,
+                              dirty, nd, W, tiles, tile)
+            elif has_box:
+                mode[i] = 2
+            else:
+                mode[i] = 0
+        # non-stepping objects are painted only if they overlap a re-rendered tile
+        for i in range(n_obj):
+            if mode[i] == 2:
+                hit = False
+                for ty in range(nbox[i, 1] // tile, (nbox[i, 3] - 1) // tile + 1):
+                    for tx in range(nbox[i, 0] // tile, (nbox[i, 2] - 1) // tile + 1):
+                        if tiles[ty, tx] == mark:
+                            hit = True
+                if not hit:
+                    mode[i] = 0
+        # input under the objects (sky or interpolated foliage), and reset of the ownership
+        for j in range(nd):
+            p = dirty[j]
+            yy = p // W
+            xx = p - yy * W
+            u = bg[yy, xx]
+            if fol_on:
+                rx = xx - fx0
+                ry = yy - fy0
+                if 0 <= rx < fw and 0 <= ry < fh:
+                    u = fa[ry, rx] + (fb[ry, rx] - fa[ry, rx]) * wl
+            cur[yy, xx] = u
+            own_prev[yy, xx] = own[yy, xx]
+            own[yy, xx] = 0
+            best[yy, xx] = 0.0
+        # paint the objects in id order (later ids on top)
+        for i in range(n_obj):
+            if mode[i] == 0:
+                continue
+            only_marked = mode[i] == 2
+            x0, y0, x1, y1 = nbox[i, 0], nbox[i, 1], nbox[i, 2], nbox[i, 3]
+            if x1 <= x0:
+                continue
+            px = pose[i, 0]
+            py = pose[i, 1]
+            c = pose[i, 2]
+            sn = pose[i, 3]
+            w_now = pose[i, 4]
+            a = oa[i]
+            b = ob[i]
+            ia = 1.0 / a
+            ib = 1.0 / b
+            ro2, ri2 = _ramp_bounds(b, edge_w)
+            iwa = 1.0 / (WING_A * a)
+            iwb = 1.0 / (WING_B * a)
+            wro2, wri2 = _ramp_bounds(WING_B * a, edge_w)
+            lum = olum[i]
+            woff = b + WING_OFFSET * a
+            wings = w_now > 0.005
+            for yy in range(y0, y1):
+                for xx in range(x0, x1):
+                    if only_marked and stamp[yy, xx] != mark:
+                        continue
+                    du = xx - px
+                    dv = yy - py
+                    ub = du * c + dv * sn
+                    vb = -du * sn + dv * c
+                    al = _ellipse_alpha(ub, vb, ia, ib, ro2, ri2, inv_w)
+                    if wings and al < 1.0:
+                        a1 = w_now * _ellipse_alpha(ub, vb - woff, iwa, iwb, wro2, wri2, inv_w)
+                        a2 = w_now * _ellipse_alpha(ub, vb + woff, iwa, iwb, wro2, wri2, inv_w)
+                        al = 1.0 - (1.0 - al) * (1.0 - a1) * (1.0 - a2)
+                    if al > 0.0:
+                        cur[yy, xx] = cur[yy, xx] * (1.0 - al) + lum * al
+                        if al >= own_thr and al >= best[yy, xx]:
+                            best[yy, xx] = al
+                            own[yy, xx] = oid[i]
+        # the sensor (separate kernels, so that growing the buffers between calls does not
+        # pessimise the pixel loops: numba keeps reassigned arrays out of registers)
+        j = 0
+        while True:
+            n, j = _sensor_pass(j, nd, dirty, W, prime, t, cur, iprev, tprev, ref, hi, lo,
+                                c_on, c_off, tblock, own, own_prev, refr_us, max_ev, min_int,
+                                ex, ey, ep, et, el, n)
+            if j >= nd:
+                break
+            ex, ey, ep, et, el = _grow(ex, ey, ep, et, el, n, max_ev)
+        for i in range(n_obj):
+            if mode[i] == 1:
+                for q in range(4):
+                    obox[i, q] = nbox[i, q]
+        if coarse:
+            t_next = fstate[1] + fdt
+            j = 0
+            while True:
+                n, j = _foliage_pass(j, t, t_next, mark, prime, bg, stamp, iprev, tprev, ref, hi,
+                                     lo, c_on, c_off, tblock, own_prev, fx0, fy0, fw, fpad,
+                                     fbeta, fbl, fcos, fsin, famp_x, famp_y, ffreq, fgust,
+                                     factive, fa, fb, refr_us, max_ev, min_int,
+                                     ex, ey, ep, et, el, n)
+                if j >= factive.shape[0]:
+                    break
+                ex, ey, ep, et, el = _grow(ex, ey, ep, et, el, n, max_ev)
+            if not prime:
+                fstate[0] = fstate[1]
+                fstate[1] = t_next
+    return ex[:n].copy(), ey[:n].copy(), ep[:n].copy(), et[:n].copy(), el[:n].copy()
