@@ -197,3 +197,18 @@ def test_sidecar_size_only_when_valid(tmp_path, events):
     assert (src.width, src.height, src.size_source) == (640, 480, "sidecar ev.json")
     src = open_events(tmp_path / "ev.npy", width=700, height=500)
     assert (src.width, src.height, src.size_source) == (700, 500, "argument")
+
+
+def test_scan_events_numba_and_numpy_paths_agree(events):
+    from aemot_core.io import _source
+
+    shuffled = events.copy()
+    shuffled[[10, 11]] = shuffled[[11, 10]]
+    for ev in (events, shuffled):
+        t = ev["t"]
+        expected = (int(ev["x"].max()), int(ev["y"].max()), bool(np.all(t[1:] >= t[:-1])),
+                    int(t.min()))
+        assert _source.scan_events(ev) == expected  # numba kernel (n >= _PACK_NUMBA_MIN)
+        assert _source.scan_events(ev[:100]) == (  # numpy path
+            int(ev["x"][:100].max()), int(ev["y"][:100].max()),
+            bool(np.all(t[1:100] >= t[:99])), int(t[:100].min()))
