@@ -119,6 +119,8 @@ def main(cfg: WorkerConfig, session: Any, stop: threading.Event, rt: ServiceRunt
 
     qbl = session.declare_queryable(key, on_query, complete=True)
     rt.announce()
+    ready_at = time.monotonic()
+    first_logged = False
     log.info("classifier worker %s ready on %s (model %s, max_batch %d)", rt.instance_id, key,
              model, cfg.max_batch)
     try:
@@ -137,6 +139,11 @@ def main(cfg: WorkerConfig, session: Any, stop: threading.Event, rt: ServiceRunt
                     n_est += 1
                 except queue.Empty:
                     break
+            if not first_logged:
+                first_logged = True
+                c["first_request_after_ready_s"] = round(time.monotonic() - ready_at, 4)
+                log.info("first request %.3f s after the token was declared",
+                         time.monotonic() - ready_at)
             _serve(batch, clf, model, key, encoding, decoder, rt)
     finally:
         rt.withdraw()

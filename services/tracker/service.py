@@ -571,6 +571,7 @@ class TrackerService:
     def summary(self) -> dict[str, Any]:
         """Counters for the shutdown line / status."""
         out = dict(self.counters)
+        out["rejected"] = {k: int(v) for k, v in self.decoder.errors.items()}
         if self.dispatcher is not None:
             for k, v in self.dispatcher.snapshot().items():
                 out[f"clf_{k}"] = v

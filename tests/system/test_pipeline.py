@@ -1,0 +1,258 @@
+"""End-to-end tests with real processes and real zenoh sessions on loopback.
+
+The plumbing tests use the deterministic fake core and classifier of ``tests/services/fakes.py``
+(plugged in through ``--tracker-impl`` / ``--classifier``), whose outputs depend on exactly when
+verdicts are applied; ``test_real_core_matches_offline`` runs the real core and model.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aemot_core.outputs import LifecycleCsvWriter, TrackCsvWriter
+from tests.services import fakes
+from tests.services.procs import REPO, Cluster
+
+FAKE_CORE = "tests.services.fakes:FakeTracker"
+FAKE_CLF = "tests.services.fakes:FakeClassifier"
+
+
+def _write_events(path: Path, n: int, dt_us: int = 1) -> np.ndarray:
+    ev = fakes.make_events(n, dt_us=dt_us)
+    np.save(path, ev)
+    path.with_suffix(".json").write_text(json.dumps({"width": 64, "height": 64}))
+    return ev
+
+
+def _expected_csv(ev: np.ndarray, D: int) -> tuple[str, str]:
+    tr, samples = fakes.offline_reference(ev, D)
+    buf = io.StringIO()
+    w = TrackCsvWriter(buf)
+    for s in samples:
+        w.write(s)
+    lbuf = io.StringIO()
+    lw = LifecycleCsvWriter(lbuf)
+    # the fake emits lifecycle rows only from apply_verdicts: rebuild them from its log
+    from aemot_core.outputs import LIFECYCLE_DTYPE, LifecycleKind, Reason
+
+    rows, seen = [], set()
+    for at, tid, p in tr.applied:
+        if p >= 0.5 and tid not in seen:
+            seen.add(tid)
+            rows.append((int(ev["t"][at - 1]), tid, int(LifecycleKind.PROMOTE),
+                         int(Reason.CLASSIFIER_ACCEPT), 0.0, 0.0, at))
+    lw.write(np.array(rows, LIFECYCLE_DTYPE))
+    return buf.getvalue(), lbuf.getvalue()
+
+
+def _aemot(*args: str, timeout: float = 60.0, env: dict | None = None
+           ) -> subprocess.CompletedProcess[str]:
+    code = "import sys; from aemot_core.cli import main; sys.argv[0] = 'aemot'; main()"
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.timeout(90)
+def test_up_with_three_workers_matches_offline_and_spreads(tmp_path: Path) -> None:
+    ev = _write_events(tmp_path / "ev.npy", 60_000)
+    out = tmp_path / "out"
+    r = _aemot("up", "--input", str(tmp_path / "ev.npy"), "--out-dir", str(out), "--workers",
+               "3", "--speed", "max", "--tracker-impl", FAKE_CORE, "--classifier", FAKE_CLF,
+               "--verdict-delay", "1000", "--timeout", "60")
+    assert r.returncode == 0, r.stderr + (out / "logs" / "tracker.log").read_text()
+    tracks, life = _expected_csv(ev, 1000)
+    assert (out / "tracks.csv").read_text() == tracks
+    assert (out / "lifecycle.csv").read_text() == life
+    summary = json.loads((out / "summary.json").read_text())["run"]
+    assert summary["events_sent"] == summary["events_tracked"] == 60_000
+    assert summary["events_missing"] == 0
+    per_worker = summary["verdicts_per_worker"]
+    assert sorted(per_worker) == ["worker1", "worker2", "worker3"]
+    assert all(n > 0 for n in per_worker.values()), per_worker
+    assert summary["verdicts_failed"] == 0 and summary["verdicts_late"] == 0
+    assert "aemot up done" in r.stderr
+
+
+@pytest.mark.timeout(60)
+def test_up_no_classifier_and_asap(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 20_000)
+    r = _aemot("up", "--input", str(tmp_path / "ev.npy"), "--out-dir", str(tmp_path / "a"),
+               "--no-classifier", "--speed", "max", "--tracker-impl", FAKE_CORE,
+               "--timeout", "40")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert s["services"].keys() == {"tracker", "sink", "source"}
+    assert (tmp_path / "a" / "tracks.csv").read_text().count("\n") == 1 + 20_000 // 100
+    r = _aemot("up", "--input", str(tmp_path / "ev.npy"), "--out-dir", str(tmp_path / "b"),
+               "--workers", "1", "--verdict-mode", "asap", "--speed", "max",
+               "--tracker-impl", FAKE_CORE, "--classifier", FAKE_CLF, "--timeout", "40")
+    assert r.returncode == 0, r.stderr
+    run = json.loads((tmp_path / "b" / "summary.json").read_text())["run"]
+    assert run["verdicts_applied"] == 20_000 // fakes.REQUEST_EVERY  # asap: all applied
+
+
+def _start_pipeline(c: Cluster, workers: list[str], tracker_args: tuple[str, ...] = (),
+                    env: dict | None = None) -> None:
+    c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--exit-on-eos",
+            "--wait-subscribers", "1", "--wait-workers", str(len(workers)), *tracker_args,
+            hub=True)
+    c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
+    for w in workers:
+        c.start(w, "classifier", "--classifier", FAKE_CLF, env=env)
+    for w in workers:
+        c.wait_log(w, "ready on", 20)
+
+
+@pytest.mark.timeout(90)
+def test_killing_a_worker_mid_stream_loses_no_verdict(tmp_path: Path) -> None:
+    ev = _write_events(tmp_path / "ev.npy", 120_000)
+    c = Cluster(tmp_path / "run")
+    try:
+        _start_pipeline(c, ["w1", "w2", "w3"], env={"AEMOT_TEST_CLF_DELAY_MS": "15"})
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "max")
+        c.wait_log("trk", "new stream", 20)
+        time.sleep(1.0)
+        assert c.procs["src"].poll() is None or c.procs["trk"].poll() is None
+        c.procs["w2"].kill()  # SIGKILL mid-stream, requests in flight
+        assert c.wait_exit("src", 60) == 0
+        assert c.wait_exit("trk", 60) == 0, c.log("trk")
+        assert c.wait_exit("snk", 20) == 0
+        t = c.summary("trk")["summary"]
+        assert t["verdicts_failed"] == 0 and t["verdicts_late"] == 0, t
+        assert t["clf_answered"] == t["clf_requests"], t
+        assert t["clf_workers_left"] >= 1
+        assert t["verdicts_applied"] == 120_000 // fakes.REQUEST_EVERY
+        tracks, life = _expected_csv(ev, 1000)
+        assert (c.dir / "out" / "tracks.csv").read_text() == tracks  # still deterministic
+        assert (c.dir / "out" / "lifecycle.csv").read_text() == life
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(90)
+def test_worker_started_later_receives_work_quickly(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 150_000)
+    c = Cluster(tmp_path / "run")
+    env = {"AEMOT_TEST_CLF_DELAY_MS": "10"}
+    try:
+        _start_pipeline(c, ["w1"], env=env)
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "max")
+        c.wait_log("trk", "new stream", 20)
+        c.start("w2", "classifier", "--classifier", FAKE_CLF, env=env)
+        c.wait_log("w2", "first request", 20)
+        assert c.wait_exit("trk", 60) == 0, c.log("trk")
+        c.signal("w1")
+        c.signal("w2")
+        assert c.wait_exit("w2", 10) == 0
+        w2 = c.summary("w2")["summary"]
+        assert w2["requests"] > 0
+        assert w2["first_request_after_ready_s"] < 0.5, w2
+        per = c.summary("trk")["summary"]["verdicts_per_worker"]
+        assert per.get("w2", 0) > 0, per
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(60)
+def test_sigint_stops_every_service_with_a_summary(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 50_000, dt_us=20)  # 1 s of events at 50 k/s
+    c = Cluster(tmp_path / "run")
+    try:
+        _start_pipeline(c, ["w1", "w2"])
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime", "--loop", "0")
+        c.wait_log("trk", "new stream", 20)
+        time.sleep(1.5)
+        names = ["src", "trk", "snk", "w1", "w2"]
+        assert all(c.procs[n].poll() is None for n in names)
+        t0 = time.monotonic()
+        for n in names:
+            c.signal(n, signal.SIGINT)
+        for n in names:
+            assert c.wait_exit(n, 8) == 0, c.log(n)
+            assert "stopped on SIGINT" in c.log(n), c.log(n)
+        assert time.monotonic() - t0 < 8
+        snk = c.summary("snk")["summary"]
+        assert snk["samples"] > 0
+        assert (c.dir / "out" / "tracks.csv").read_text().startswith("t_us,track_id,status")
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(120)
+def test_no_event_lost_under_load_and_bad_messages_are_counted(tmp_path: Path) -> None:
+    n, loops = 1_000_000, 4
+    _write_events(tmp_path / "ev.npy", n)
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--no-classifier",
+                "--exit-on-eos", "--wait-subscribers", "1", hub=True)
+        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
+        c.wait_log("trk", "ready on", 20)
+        c.wait_log("snk", "stream test/cam0", 20)
+        # a malformed message and one of an unknown version on the tracker's input key
+        _put_garbage(c)
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "max", "--loop",
+                str(loops))
+        assert c.wait_exit("src", 90) == 0, c.log("src")
+        assert c.wait_exit("trk", 30) == 0, c.log("trk")
+        assert c.wait_exit("snk", 20) == 0
+        s, t = c.summary("src")["summary"], c.summary("trk")["summary"]
+        assert s["events"] == t["events"] == n * loops
+        assert t["gaps"] == 0 and t["events_missing"] == 0
+        errors = _status_errors(c, t)
+        assert errors.get("events.not_msgpack", 0) == 1 and errors.get(
+            "events.unknown_version", 0) == 1, errors
+        k = c.summary("snk")["summary"]
+        assert k["samples"] == n * loops // fakes.SAMPLE_EVERY and k["gaps"] == 0
+        print(f"\nload: {n * loops} events in {s['elapsed_s']} s "
+              f"= {s['events_per_s'] / 1e6:.2f} M events/s end to end")
+    finally:
+        c.close()
+
+
+def _put_garbage(c: Cluster) -> None:
+    import msgpack
+
+    code = (
+        "import sys, time, msgpack, zenoh\n"
+        "from services.common.transport import TransportConfig, open_session\n"
+        f"s = open_session(TransportConfig(connect=('{c.hub}',), listen=('tcp/127.0.0.1:0',)))\n"
+        f"p = s.declare_publisher('aemot/v1/{c.site}/cam0/events')\n"
+        "t = time.monotonic()\n"
+        "while not p.matching_status.matching and time.monotonic() - t < 5: time.sleep(0.01)\n"
+        "p.put(b'\\x93garbage')\n"
+        "p.put(msgpack.packb({'v': 99, 'type': 'event_batch'}))\n"
+        "time.sleep(0.3); p.undeclare(); s.close()\n"
+    )
+    assert msgpack  # the child imports it too
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True, timeout=30)
+
+
+def _status_errors(c: Cluster, tracker_summary: dict) -> dict:
+    return {f"events.{k}": v for k, v in tracker_summary["rejected"].items()}
+
+
+@pytest.mark.timeout(60)
+def test_status_query_reports_health(tmp_path: Path) -> None:
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("w1", "classifier", "--classifier", FAKE_CLF, hub=True)
+        c.wait_log("w1", "ready on", 20)
+        r = subprocess.run([sys.executable, "-m", "services.cmd_status", "--site", c.site,
+                            "--connect", c.hub, "--listen", "tcp/127.0.0.1:0", "--json"],
+                           cwd=REPO, capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stderr
+        st = json.loads(r.stdout.splitlines()[0])
+        assert st["role"] == "classifier" and st["id"] == "w1" and st["healthy"]
+        assert st["state"] == "running" and "requests" in st["counters"]
+    finally:
+        c.close()
