@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import re
+import secrets
 import socket
 from pathlib import Path
 from typing import Any, Callable, Literal
@@ -142,9 +143,13 @@ _ID_BAD = re.compile(r"[^A-Za-z0-9_.\-]")
 
 
 def default_instance_id(role: str) -> str:
-    """``<role>-<host>-<pid>``, sanitised to a valid key chunk."""
+    """``<role>-<host>-<pid>-<4 hex>``, sanitised to a valid key chunk.
+
+    The random suffix keeps ids unique where host name and pid repeat (containers on host
+    networking all run as pid 1 on the same host name).
+    """
     host = _ID_BAD.sub("-", socket.gethostname())[:24] or "host"
-    return f"{role}-{host}-{os.getpid()}"
+    return f"{role}-{host}-{os.getpid()}-{secrets.token_hex(2)}"
 
 
 def _split(values: tuple[str, ...]) -> tuple[str, ...]:
@@ -180,7 +185,7 @@ def transport_options(role: str) -> Callable[[Callable[..., Any]], Callable[...,
             click.option("--site", default="local", envvar="AEMOT_SITE", show_envvar=True,
                          show_default=True, help="Site id (second chunk of every key)."),
             click.option("--id", "instance_id", default=None, envvar="AEMOT_ID",
-                         show_envvar=True, help=f"Instance id (default {role}-<host>-<pid>)."),
+                         show_envvar=True, help=f"Instance id (default {role}-<host>-<pid>-<random>)."),
             click.option("-v", "--verbose", count=True,
                          help="More log output (-v debug). Default: info."),
             click.option("--log-format", type=click.Choice(["text", "json"]), default="text",

@@ -38,8 +38,13 @@ class Cluster:
         """Start ``services.cmd_<role>`` as instance ``name``."""
         cmd = [sys.executable, "-m", f"services.cmd_{role}", *args, "--site", self.site,
                "--id", name, "--summary-json", str(self.dir / f"{name}.json")]
-        cmd += ["--listen", self.hub] if hub else ["--connect", self.hub, "--listen",
-                                                    "tcp/127.0.0.1:0"]
+        client = "--mode" in args and args[args.index("--mode") + 1] == "client"
+        if hub:
+            cmd += ["--listen", self.hub]
+        elif client:
+            cmd += ["--connect", self.hub]
+        else:
+            cmd += ["--connect", self.hub, "--listen", "tcp/127.0.0.1:0"]
         e = dict(os.environ)
         for var in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "ZENOH_CONFIG"):
             e.pop(var, None)

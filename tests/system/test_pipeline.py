@@ -256,3 +256,24 @@ def test_status_query_reports_health(tmp_path: Path) -> None:
         assert st["state"] == "running" and "requests" in st["counters"]
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_remote_style_worker_through_a_router(tmp_path: Path) -> None:
+    """Edge layout: a router hub, peers on the box, a worker connected as a zenoh client."""
+    _write_events(tmp_path / "ev.npy", 30_000)
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("router", "router", hub=True)
+        c.wait_log("router", "router router up", 20)
+        c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--exit-on-eos",
+                "--wait-subscribers", "1", "--wait-workers", "1")
+        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
+        c.start("w1", "classifier", "--classifier", FAKE_CLF, "--mode", "client")
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "max")
+        assert c.wait_exit("trk", 40) == 0, c.log("trk")
+        t = c.summary("trk")["summary"]
+        assert t["verdicts_per_worker"] == {"w1": t["clf_answered"]} and t["clf_failed"] == 0
+        assert t["events"] == 30_000
+    finally:
+        c.close()
