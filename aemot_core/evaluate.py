@@ -41,8 +41,8 @@ HOTA is not in py-motmetrics 1.4; :func:`hota` is an own implementation of Luite
 Latency
 -------
 Per object (first appearance overall, not per visibility episode): the time from its first
-labelled event at or after the first ground-truth sample with its centre in the frame (a track
-cannot exist earlier; an entering object fires events before its centre is in) to the first
+labelled event after the last ground-truth sample before its centre was first in the frame (a
+track cannot exist earlier; an entering object fires events before its centre is in) to the first
 track sample (at the resolution of ``tracks.csv``, 1 ms by default)
 at which a *valid* track is matched to it (Hungarian, same gate, against every visible object at
 that time, ground truth interpolated linearly between its samples).

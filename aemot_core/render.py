@@ -171,7 +171,7 @@ def render_frame(events: np.ndarray, width: int, height: int, t_us: int, window_
     pil = Image.fromarray(img, "RGB")
     draw = ImageDraw.Draw(pil)
     font = ImageFont.load_default()
-    lw = max(1, scale // 2)
+    lw = max(1, scale // 4)
 
     def shift(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
         return [(px - x0 * scale, py - y0 * scale) for px, py in pts]

@@ -40,7 +40,7 @@ GT_DTYPE = np.dtype([
 #: Event source codes, in ``Scene.source`` (not written to disk; the counts go to meta.json).
 SOURCE_OBJECT, SOURCE_FOLIAGE, SOURCE_SHOT, SOURCE_HOT, SOURCE_BACKGROUND = 1, 2, 3, 4, 5
 
-_OWN_THRESHOLD = 0.02  # coverage from which an object owns a pixel (labels its events)
+_OWN_THRESHOLD = 1e-3  # coverage from which an object owns a pixel (labels its events)
 _WING_SAMPLES = 12.0  # evaluations per wing-beat period
 
 
