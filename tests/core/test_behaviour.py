@@ -190,3 +190,37 @@ def test_blob_leaving_frame_is_terminated_out_of_frame(edge):
         assert row["x"] < 1
     assert tr.stats["live_valid"] == 0
     assert tr.stats["deleted_by_reason"]["out_of_frame"] >= 1
+
+
+def _vanishing_blob(refresh, mode="rule"):
+    """A blob tracked for 100 ms, then gone, with sparse noise (5 kHz) for 200 ms more."""
+    blob = Blob(x0=60, y0=75, vx=300, vy=0, t_end_us=100_000)
+    ev, _ = scene([blob], 5_000.0, 300_000, W, H, seed=1)
+    tr = Tracker(make_config(validation={"mode": mode},
+                             association={"nearest_clock_refresh": refresh}), W, H)
+    life = tr.process(ev).lifecycle
+    tid = life["track_id"][life["kind"] == LifecycleKind.PROMOTE][0]
+    dele = life[(life["kind"] == LifecycleKind.DELETE) & (life["track_id"] == tid)]
+    return tr, tid, dele
+
+
+@pytest.mark.parametrize("refresh", ["off", "local"])
+def test_lost_track_times_out(refresh):
+    """Without the global clock refresh, the valid track of a vanished blob is deleted for
+    inactivity within 10 ms (valid timeout), despite the background noise."""
+    _, _, dele = _vanishing_blob(refresh)
+    assert dele.shape[0] == 1
+    assert dele["reason"][0] in (Reason.TIMEOUT, Reason.RATE_TIMEOUT)
+    assert 100_000 < dele["t_us"][0] <= 110_000
+
+
+def test_global_clock_refresh_keeps_lone_track_alive():
+    """Documented REF behaviour (spec §6.4, option nearest_clock_refresh='global', the default):
+    the nearest track's clock is refreshed by every event anywhere, so a lone valid track
+    outlives its blob for as long as noise arrives (here 200 ms), its state frozen."""
+    tr, tid, dele = _vanishing_blob("global")
+    assert dele.shape[0] == 0
+    snap = tr.snapshot()
+    row = snap[snap["track_id"] == tid][0]
+    assert row["status"] == TrackStatus.VALID
+    assert abs(row["x"] - 90.0) < 5.0       # where the blob vanished (60 + 300 * 0.1)
