@@ -24,8 +24,8 @@ from aemot_core.classifier.model import (
 from aemot_core.classifier.normalize import NORMALISATION, normalize_patches
 
 __all__ = [
-    "ConstantClassifier",
     "NORMALISATION",
+    "ConstantClassifier",
     "PatchClassifier",
     "default_model_path",
     "normalize_patches",

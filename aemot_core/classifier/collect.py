@@ -27,9 +27,10 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -199,7 +200,7 @@ def collect_patches(
     *,
     verdicts: VerdictSource = "oracle",
     classifier: Callable[[np.ndarray], np.ndarray] | None = None,
-    rule: LabelRule = LabelRule(),
+    rule: LabelRule | None = None,
     verdict_delay_events: int = 1000,
     max_events: int | None = None,
     scene_index: int = 0,
@@ -217,8 +218,8 @@ def collect_patches(
         Verdict source (module docstring).
     classifier : callable, optional
         ``patches (n, 28, 28) -> probabilities (n,)``; required for ``verdicts="model"``.
-    rule : LabelRule
-        Labelling thresholds.
+    rule : LabelRule, optional
+        Labelling thresholds (default :class:`LabelRule`).
     verdict_delay_events : int
         Events per block; requests are answered at the end of their block.
     max_events : int, optional
@@ -236,6 +237,7 @@ def collect_patches(
     from aemot_core.config import load_config
     from aemot_core.tracker import Tracker
 
+    rule = rule if rule is not None else LabelRule()
     if verdicts not in VERDICT_SOURCES:
         raise InputError(f"verdicts must be one of {VERDICT_SOURCES}, got {verdicts!r}")
     if verdicts == "model" and classifier is None:

@@ -164,7 +164,7 @@ class PatchDataset:
         return groups
 
     @staticmethod
-    def concat(datasets: list["PatchDataset"]) -> "PatchDataset":
+    def concat(datasets: list[PatchDataset]) -> PatchDataset:
         """Merge datasets; scene indices are renumbered and provenances listed under ``parts``."""
         if not datasets:
             raise InputError("nothing to concatenate: no datasets given")
@@ -202,7 +202,7 @@ class PatchDataset:
 
 
 def _now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    return _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
 
 
 def save_dataset(ds: PatchDataset, path: str | Path) -> Path:

@@ -30,10 +30,10 @@ import numpy as np
 
 from aemot_core.classifier.normalize import (
     INPUT_LAYOUT,
-    as_patch_stack,
     KNOWN_NORMALISATIONS,
     N_INPUTS,
     NORMALISATION,
+    as_patch_stack,
     normalize_patches,
 )
 from aemot_core.errors import ModelError
@@ -74,7 +74,7 @@ def build_mlp_onnx(
     metadata: Mapping[str, object] | None = None,
     *,
     graph_name: str = "aemot_patch_classifier",
-) -> "onnx.ModelProto":  # noqa: F821 - onnx is imported lazily
+) -> onnx.ModelProto:  # noqa: F821 - onnx is imported lazily
     """Build the ONNX graph of a ReLU multilayer perceptron with a sigmoid output.
 
     Parameters
@@ -151,7 +151,7 @@ def build_mlp_onnx(
     return model
 
 
-def save_model(model: "onnx.ModelProto", path: str | Path) -> Path:  # noqa: F821
+def save_model(model: onnx.ModelProto, path: str | Path) -> Path:  # noqa: F821
     """Write an ONNX model to ``path`` (parent folders are created) and return the path."""
     import onnx
 
@@ -161,7 +161,7 @@ def save_model(model: "onnx.ModelProto", path: str | Path) -> Path:  # noqa: F82
     return path
 
 
-def _load_proto(path: Path) -> "onnx.ModelProto":  # noqa: F821
+def _load_proto(path: Path) -> onnx.ModelProto:  # noqa: F821
     """Parse and check an ONNX file, turning every failure into a :class:`ModelError`."""
     import onnx
 
@@ -193,13 +193,13 @@ def _load_proto(path: Path) -> "onnx.ModelProto":  # noqa: F821
     return proto
 
 
-def _dims(value_info: "onnx.ValueInfoProto") -> list[int | None]:  # noqa: F821
+def _dims(value_info: onnx.ValueInfoProto) -> list[int | None]:  # noqa: F821
     """Static dims of a tensor value (None for a symbolic or unknown dim)."""
     shape = value_info.type.tensor_type.shape
     return [d.dim_value if d.HasField("dim_value") else None for d in shape.dim]
 
 
-def _input_shape_for(path: Path, proto: "onnx.ModelProto") -> tuple[int, ...]:  # noqa: F821
+def _input_shape_for(path: Path, proto: onnx.ModelProto) -> tuple[int, ...]:  # noqa: F821
     """Check the graph's input/output signature; return the trailing input shape."""
     from onnx import TensorProto
 

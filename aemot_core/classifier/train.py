@@ -407,9 +407,9 @@ def _training_date() -> str:
     """UTC date of training, or ``SOURCE_DATE_EPOCH`` (reproducible builds) when set."""
     epoch = os.environ.get("SOURCE_DATE_EPOCH")
     when = (
-        _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc)
+        _dt.datetime.fromtimestamp(int(epoch), _dt.UTC)
         if epoch and epoch.isdigit()
-        else _dt.datetime.now(_dt.timezone.utc)
+        else _dt.datetime.now(_dt.UTC)
     )
     return when.replace(microsecond=0).isoformat()
 

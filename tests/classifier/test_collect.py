@@ -33,7 +33,7 @@ def tiny_scene(tmp_path_factory):
 
 
 def test_tiny_scene_gives_expected_positives_and_negatives(tiny_scene):
-    d, ev, lab = tiny_scene
+    d = tiny_scene[0]
     sc = load_labelled_scene(d)
     assert (sc.width, sc.height) == (W, H) and sc.info["seed"] == 1
     ds, stats = collect_patches(sc)
@@ -68,7 +68,7 @@ def test_patches_cli_writes_a_dataset(tiny_scene, tmp_path):
 
 
 def test_labels_must_match_events(tiny_scene, tmp_path):
-    d, ev, _ = tiny_scene
+    ev = tiny_scene[1]
     np.save(tmp_path / "labels.npy", np.zeros(ev.shape[0] - 1, np.int32))
     np.save(tmp_path / "events.npy", ev)
     with pytest.raises(InputError, match="one integer label per event"):
