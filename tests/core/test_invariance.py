@@ -221,3 +221,25 @@ def test_cli_track_with_classifier_model_is_deterministic(event_file, tmp_path):
     b = _cli_track(event_file, tmp_path, "b", *args, "--chunk-events", "1001")
     assert a == b
     assert b"classifier_" in a[1], "verdicts must have promoted or rejected something"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: run_offline ignores validation drops in what it emits: it calls "
+    "Tracker.process_columns directly, so with on_invalid='drop' its TrackUpdates carry "
+    "assignments per *accepted* event and n_events = accepted events, whereas TrackUpdates "
+    "documents assignments 'per input event ... -2 = dropped' (as Tracker.process does)."))
+def test_run_offline_assignments_per_input_event_with_drops():
+    """run_offline + on_invalid='drop' + record_assignments: one assignment per input event,
+    -2 on dropped rows, the same as Tracker.process."""
+    from tests.core.test_input import _dirty
+    from tests.core.helpers import one_blob
+
+    clean, _ = one_blob(duration_us=100_000, seed=8)
+    dirty, is_bad, _ = _dirty(clean, np.random.default_rng(3))
+    cfg = make_config(output={"record_assignments": True})
+    ref = Tracker(cfg, W, H, on_invalid="drop").process(dirty)
+    parts: list[TrackUpdates] = []
+    run_offline(Tracker(cfg, W, H, on_invalid="drop"), [dirty], on_updates=parts.append)
+    got = TrackUpdates.concat(parts)
+    assert got.n_events == dirty.shape[0]
+    np.testing.assert_array_equal(got.assignments, ref.assignments)
