@@ -1,0 +1,60 @@
+"""Helpers shared by the offline CLI commands (config flags, classifier choice)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import click
+
+from aemot_core.config import PRESETS, AemotConfig, load_config
+from aemot_core.errors import AemotError, ConfigError
+
+
+def parse_set(values: tuple[str, ...]) -> dict[str, Any]:
+    """Turn ``--set section.key=value`` pairs into nested overrides (values parsed as JSON)."""
+    out: dict[str, Any] = {}
+    for item in values:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. "
+                              f"--set filter.lambda_init_px=20")
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        if len(parts) != 2:
+            raise ConfigError(f"--set {item!r}: key must be SECTION.KEY (sections: "
+                              f"{', '.join(AemotConfig.model_fields)})")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out.setdefault(parts[0], {})[parts[1]] = value
+    return out
+
+
+def config_options(f):
+    """Add --config / --preset / --set to a click command."""
+    f = click.option("--set", "set_", multiple=True, metavar="SECTION.KEY=VALUE",
+                     help="Override one config value (repeatable), e.g. "
+                          "--set association.mahalanobis_form=inverse_squared.")(f)
+    f = click.option("--preset", type=click.Choice(sorted(PRESETS)), default="bees",
+                     show_default=True, help="Scene preset the config starts from.")(f)
+    f = click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False),
+                     help="YAML/TOML/JSON config file (may name its own preset).")(f)
+    return f
+
+
+def build_config(config_path: str | None, preset: str, set_: tuple[str, ...],
+                 extra: dict[str, Any] | None = None) -> AemotConfig:
+    overrides = parse_set(set_)
+    if extra:
+        for sec, vals in extra.items():
+            overrides.setdefault(sec, {}).update(vals)
+    return load_config(config_path, preset=preset, overrides=overrides)
+
+
+def fail(err: Exception) -> None:
+    """Report an expected error as a one-line CLI error (exit code 2)."""
+    raise click.ClickException(str(err)) from err
+
+
+__all__ = ["AemotError", "build_config", "config_options", "fail", "parse_set"]

@@ -1,0 +1,124 @@
+"""Offline driver: a tracker, a stream of event chunks and a verdict source.
+
+Verdict timing is deterministic and independent of chunking. With ``D =
+verdict_delay_events``:
+
+* ``D > 0``: the requests emitted while the global (accepted) event index is in
+  ``[k D, (k + 1) D)`` are classified together (one batch) and their verdicts applied, in
+  request order, just before event ``(k + 1) D`` is processed. This mirrors a classifier
+  service that answers within about ``D`` events, and batches well.
+* ``D = 0``: every request is answered right after the event that produced it (the
+  reference's synchronous classification; slower, one classifier call per such event).
+
+At the end of the stream the requests of the last, partial window are answered too, so no
+request is left pending.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from aemot_core.tracker import Tracker, TrackUpdates
+
+log = logging.getLogger(__name__)
+
+Classify = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class RunStats:
+    events: int = 0
+    chunks: int = 0
+    requests: int = 0
+    verdict_batches: int = 0
+
+
+def _answer(tracker: Tracker, classify: Classify | None, reqs: list[np.ndarray],
+            patches: list[np.ndarray], stats: RunStats) -> TrackUpdates | None:
+    if classify is None or not reqs:
+        return None
+    r = np.concatenate(reqs) if len(reqs) > 1 else reqs[0]
+    p = np.concatenate(patches) if len(patches) > 1 else patches[0]
+    if r.shape[0] == 0:
+        return None
+    probs = np.asarray(classify(p), dtype=np.float64).reshape(-1)
+    if probs.shape[0] != r.shape[0]:
+        raise ValueError(f"classifier returned {probs.shape[0]} probabilities for "
+                         f"{r.shape[0]} patches")
+    stats.verdict_batches += 1
+    return tracker.apply_verdicts(r["track_id"], probs)
+
+
+def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classify | None = None,
+                verdict_delay_events: int = 1000,
+                on_updates: Callable[[TrackUpdates], None] | None = None,
+                on_chunk: Callable[[int], None] | None = None) -> RunStats:
+    """Run ``tracker`` over ``chunks``, answering its patch requests with ``classify``.
+
+    Parameters
+    ----------
+    tracker : Tracker
+    chunks : iterable of event arrays
+        Any chunking; results do not depend on it.
+    classify : callable, optional
+        ``classify(patches float32 (n, 28, 28)) -> probabilities (n,)``. None: requests are
+        never answered (validation mode "rule" does not need any).
+    verdict_delay_events : int
+        D, see the module docstring.
+    on_updates : callable, optional
+        Receives every :class:`TrackUpdates` (samples, lifecycle rows, requests) in order.
+    on_chunk : callable, optional
+        Receives the number of input events of each chunk once it is processed (progress).
+    """
+    if verdict_delay_events < 0:
+        raise ValueError(f"verdict_delay_events must be >= 0, got {verdict_delay_events}")
+    D = int(verdict_delay_events)
+    stats = RunStats()
+    pend_r: list[np.ndarray] = []
+    pend_p: list[np.ndarray] = []
+    emit = on_updates if on_updates is not None else (lambda u: None)
+
+    def flush() -> None:
+        out = _answer(tracker, classify, pend_r, pend_p, stats)
+        pend_r.clear()
+        pend_p.clear()
+        if out is not None and out.lifecycle.shape[0]:
+            emit(out)
+
+    for chunk in chunks:
+        n_in = int(chunk.shape[0])
+        cols = tracker.prepare(chunk)
+        n = cols.t.shape[0]
+        pos = 0
+        while pos < n:
+            if D == 0:
+                upd, pos = tracker.process_columns(cols, pos, n, stop_on_request=True)
+                emit(upd)
+                if upd.requests.shape[0]:
+                    stats.requests += upd.requests.shape[0]
+                    pend_r.append(upd.requests)
+                    pend_p.append(upd.patches)
+                    flush()
+                continue
+            g = tracker.events_processed
+            boundary = (g // D + 1) * D
+            end = min(n, pos + (boundary - g))
+            upd, pos = tracker.process_columns(cols, pos, end, stop_on_request=False)
+            emit(upd)
+            if upd.requests.shape[0]:
+                stats.requests += upd.requests.shape[0]
+                pend_r.append(upd.requests)
+                pend_p.append(upd.patches)
+            if tracker.events_processed == boundary:
+                flush()
+        tracker._n_input += n_in  # noqa: SLF001 - the runner is part of the tracker's API
+        stats.events += n_in
+        stats.chunks += 1
+        if on_chunk is not None:
+            on_chunk(n_in)
+    flush()
+    return stats
