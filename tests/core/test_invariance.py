@@ -100,6 +100,53 @@ def test_split_invariance_through_full_output_buffers():
     assert np.all(s["t_us"] % 10 == 0)
 
 
+def _grid_runs(assoc, cells=(16, 4, 256)):
+    rng = np.random.default_rng(0)
+    blobs = [Blob(x0=rng.uniform(30, 170), y0=rng.uniform(30, 120), vx=rng.uniform(-300, 300),
+                  vy=rng.uniform(-300, 300), a=rng.uniform(1.5, 8), b=rng.uniform(1.2, 4),
+                  theta=rng.uniform(0, 3), rate_hz=20_000, t_end_us=150_000) for _ in range(6)]
+    ev, _ = scene(blobs, 50_000.0, 150_000, W, H, seed=3)
+    return [Tracker(make_config(association=dict(assoc, grid_cell_px=cell),
+                                output={"record_assignments": True}), W, H).process(ev)
+            for cell in cells]
+
+
+def _sorted_requests(upd):
+    order = np.lexsort((upd.requests["track_id"], upd.requests["event_index"]))
+    return upd.requests[order], upd.patches[order]
+
+
+@pytest.mark.parametrize("assoc", [
+    {"nearest_clock_refresh": "global"},
+    {"mahalanobis_form": "inverse_squared", "nearest_clock_refresh": "off"},
+    {"gate": "euclidean", "nearest_clock_refresh": "global"},
+])
+def test_grid_cell_size_does_not_change_results(assoc):
+    """The spatial grid is only an index: cells of 4, 16 or 256 px give identical samples,
+    lifecycle, assignments and (as a set per event) requests and patches, also with blobs
+    whose gates overflow a cell (λ up to ~8 px). (Not claimed for the 'local' clock refresh,
+    whose neighbourhood is defined by the grid.)"""
+    outs = _grid_runs(assoc)
+    assert outs[0].lifecycle.shape[0] > 10
+    for other in outs[1:]:
+        np.testing.assert_array_equal(outs[0].samples, other.samples)
+        np.testing.assert_array_equal(outs[0].lifecycle, other.lifecycle)
+        np.testing.assert_array_equal(outs[0].assignments, other.assignments)
+        for a, b in zip(_sorted_requests(outs[0]), _sorted_requests(other)):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: when one event is inside several gates (predict-only), kernel.run_events handles the "
+    "matched tracks in grid-scan order, so the order of the patch requests they emit on that "
+    "event (and of any lifecycle rows) depends on grid_cell_px, contradicting 'the grid never "
+    "changes results'. Sort matched_v/matched_c (by track id) before use."))
+def test_grid_cell_size_does_not_change_request_order():
+    """Same as above, but the request order itself must not depend on the grid."""
+    outs = _grid_runs({"nearest_clock_refresh": "global"}, cells=(16, 4))
+    np.testing.assert_array_equal(outs[0].requests, outs[1].requests)
+
+
 def patch_classifier(patches: np.ndarray) -> np.ndarray:
     """Deterministic stand-in classifier: bipolar, concentrated patches score high."""
     p = patches.reshape(patches.shape[0], -1).astype(np.float64)
