@@ -27,6 +27,15 @@ from services.common.transport import transport_options
 @click.option("--preset", default="bees", show_default=True, help="Configuration preset.")
 @click.option("--no-classifier", is_flag=True,
               help="Validate candidates with the without-classifier rule (no patch requests).")
+@click.option("--threshold", type=click.FloatRange(0, 1), default=None,
+              help="Verdict threshold (default: the model's metadata threshold).")
+@click.option("--model", "model_path", type=click.Path(exists=True, dir_okay=False,
+              path_type=Path), default=None,
+              help="The workers' ONNX model, read for its threshold (default: packaged model).")
+@click.option("--set", "set_overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Override one tracker config value (repeatable).")
+@click.option("--sample-us", type=click.IntRange(1), default=None,
+              help="Track sample period in event time (µs).")
 @click.option("--verdict-mode", type=click.Choice(["sync", "asap"]), default="sync",
               show_default=True,
               help="sync: apply verdicts exactly where offline `aemot track` does (waits at "
@@ -62,6 +71,8 @@ from services.common.transport import transport_options
               help="Also write the shutdown summary to this JSON file.")
 @transport_options("tracker")
 def command(camera: str, core_config: Path | None, preset: str, no_classifier: bool,
+            threshold: float | None, model_path: Path | None, set_overrides: tuple[str, ...],
+            sample_us: int | None,
             verdict_mode: str, verdict_delay_events: int, verdict_timeout: float,
             request_timeout: float, max_in_flight: int, publish_period_ms: float,
             wait_workers: int, wait_subscribers: int, wait_timeout: float,
@@ -75,7 +86,9 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
     try:
         cfg = TrackerServiceConfig(
             camera=camera, core_config=core_config, preset=preset,
-            validation="rule" if no_classifier else None, tracker_impl=tracker_impl,
+            validation="rule" if no_classifier else "classifier", threshold=threshold,
+            model_path=model_path, set_overrides=set_overrides, sample_us=sample_us,
+            tracker_impl=tracker_impl,
             width=width, height=height, verdict_mode=verdict_mode,
             verdict_delay_events=verdict_delay_events, verdict_timeout_s=verdict_timeout,
             request_timeout_s=request_timeout, max_in_flight=max_in_flight,

@@ -43,6 +43,12 @@ from services.common.logs import setup_logging
               help="Plug-in verdict source for the workers.")
 @click.option("--tracker-impl", default=None, metavar="MODULE:FACTORY",
               help="Plug-in tracker core.")
+@click.option("--threshold", type=click.FloatRange(0, 1), default=None,
+              help="Verdict threshold (default: the model's).")
+@click.option("--set", "set_overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Override one tracker config value (repeatable).")
+@click.option("--sample-us", type=click.IntRange(1), default=None,
+              help="Track sample period in event time (µs).")
 @click.option("--width", type=click.IntRange(1, 65535), default=None,
               help="Sensor width if the file does not say.")
 @click.option("--height", type=click.IntRange(1, 65535), default=None,
@@ -61,6 +67,7 @@ def command(ctx: click.Context, input_file: Path, out_dir: Path, workers: int, s
             no_classifier: bool, verdict_mode: str, verdict_delay_events: int,
             tracker_config: Path | None, preset: str, model: Path | None,
             constant: float | None, classifier_plugin: str | None, tracker_impl: str | None,
+            threshold: float | None, set_overrides: tuple[str, ...], sample_us: int | None,
             width: int | None, height: int | None, camera: str, site: str,
             formats: tuple[str, ...], publish_period_ms: float, timeout_s: float | None,
             verbose: int) -> None:
@@ -78,7 +85,9 @@ def command(ctx: click.Context, input_file: Path, out_dir: Path, workers: int, s
                        verdict_delay_events=verdict_delay_events, tracker_config=tracker_config,
                        preset=preset, width=width, height=height, camera=camera, site=site,
                        model=model, constant=constant, classifier_plugin=classifier_plugin,
-                       tracker_impl=tracker_impl, formats=tuple(formats) or ("csv",),
+                       tracker_impl=tracker_impl, threshold=threshold,
+                       set_overrides=tuple(set_overrides), sample_us=sample_us,
+                       formats=tuple(formats) or ("csv",),
                        publish_period_ms=publish_period_ms, timeout_s=timeout_s,
                        verbose=verbose)
     except (AemotError, ValueError) as e:

@@ -64,6 +64,9 @@ class UpConfig(BaseModel):
     constant: float | None = None
     classifier_plugin: str | None = None
     tracker_impl: str | None = None
+    threshold: float | None = None
+    set_overrides: tuple[str, ...] = ()
+    sample_us: int | None = None
     formats: tuple[str, ...] = ("csv",)
     publish_period_ms: float = 10.0
     timeout_s: float | None = None
@@ -133,6 +136,14 @@ class Pipeline:
             targs += ["--wait-workers", str(cfg.workers)]
         if cfg.tracker_impl:
             targs += ["--tracker-impl", cfg.tracker_impl]
+        if cfg.model is not None:
+            targs += ["--model", str(cfg.model)]
+        if cfg.threshold is not None:
+            targs += ["--threshold", str(cfg.threshold)]
+        for item in cfg.set_overrides:
+            targs += ["--set", item]
+        if cfg.sample_us is not None:
+            targs += ["--sample-us", str(cfg.sample_us)]
         if cfg.width:
             targs += ["--width", str(cfg.width)]
         if cfg.height:

@@ -167,17 +167,22 @@ class ParquetStreamWriter(_Rotating):
                 fields.append(pa.field(name, pa.from_numpy_dtype(dtype.fields[name][0])))
         self.schema = pa.schema(fields)
 
+    def _names(self, codes: np.ndarray, names: dict[int, str], unknown: str) -> Any:
+        """Vectorised code -> name column (a lookup table indexed by the int8 code)."""
+        table = np.array([names.get(i - 128, unknown) for i in range(256)], dtype=object)
+        return self._pa.array(table[codes.astype(np.int16) + 128], type=self._pa.string())
+
     def _table(self, rows: np.ndarray) -> Any:
         pa = self._pa
         cols: dict[str, Any] = {}
         for name in rows.dtype.names or ():
             if self.kind == "tracks" and name == "status":
-                cols["status"] = pa.array([_STATUS.get(int(s), "unknown") for s in rows[name]])
+                cols["status"] = self._names(rows[name], _STATUS, "unknown")
             elif self.kind == "lifecycle" and name == "kind":
-                cols["event"] = pa.array([_KIND.get(int(k), "?") for k in rows[name]])
+                cols["event"] = self._names(rows[name], _KIND, "?")
                 cols["kind"] = pa.array(rows[name])
             elif self.kind == "lifecycle" and name == "reason":
-                cols["reason"] = pa.array([_REASON.get(int(r), "?") for r in rows[name]])
+                cols["reason"] = self._names(rows[name], _REASON, "?")
                 cols["reason_code"] = pa.array(rows[name])
             else:
                 cols[name] = pa.array(np.ascontiguousarray(rows[name]))

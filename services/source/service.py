@@ -257,6 +257,8 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
                                     "%gx real time?)", lag_ms, cfg.speed)
                 c["lag_max_ms"] = max(c["lag_max_ms"], lag_ms)
             n = int(batch.shape[0])
+            if seq == 0:
+                t_start = time.monotonic()  # rate from the first publish (not file opening)
             pub.put(encode_event_batch(rt.instance_id, seq, index, batch, width, height,
                                        time.time_ns()))
             gate.sent(seq)

@@ -79,7 +79,11 @@ class TrackerServiceConfig(BaseModel):
     camera: str = Field("cam0", description="Camera id.")
     core_config: Path | None = Field(None, description="Tracker config file (YAML/TOML).")
     preset: str = Field("bees", description="Config preset.")
-    validation: Literal["classifier", "rule"] | None = Field(None, description="Override config.validation.mode.")
+    validation: Literal["classifier", "rule"] = Field("classifier", description="config.validation.mode (as `aemot track`: classifier unless --no-classifier).")
+    threshold: float | None = Field(None, ge=0, le=1, description="Verdict threshold; None = the classifier model's (as `aemot track`).")
+    model_path: Path | None = Field(None, description="Model whose metadata threshold is used (the workers' model; None = the packaged default).")
+    set_overrides: tuple[str, ...] = Field((), description="SECTION.KEY=VALUE config overrides (as `aemot track --set`).")
+    sample_us: int | None = Field(None, ge=1, description="Override output.sample_us.")
     tracker_impl: str = Field("aemot_core.tracker:Tracker", description="module:factory of the core (plug-in point).")
     width: int | None = Field(None, ge=1, le=65535, description="Sensor width if the stream says 0.")
     height: int | None = Field(None, ge=1, le=65535, description="Sensor height if the stream says 0.")
@@ -98,6 +102,7 @@ class TrackerServiceConfig(BaseModel):
     drain_timeout_s: float = Field(30.0, ge=0, description="At end of stream: longest wait for verdicts and sink acks.")
     exit_on_eos: bool = Field(False, description="Exit after the first stream ended.")
     inbox: int = Field(1024, ge=8, description="Event messages buffered between zenoh and the core (> the source's credit window).")
+    coalesce_messages: int = Field(32, ge=0, description="Waiting event batches merged into one core call.")
 
 
 def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
@@ -108,12 +113,22 @@ def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
     ConfigError
         Unknown plug-in, or a bad tracker configuration.
     """
+    from aemot_core.cli.common import parse_set
     from aemot_core.config import load_config
 
-    overrides: dict[str, Any] = {}
-    if cfg.validation is not None:
-        overrides["validation"] = {"mode": cfg.validation}
-    core_cfg = load_config(cfg.core_config, preset=cfg.preset, overrides=overrides or None)
+    # Same precedence as `aemot track`: --set, then mode / threshold / sample_us on top.
+    overrides: dict[str, Any] = parse_set(cfg.set_overrides)
+    overrides.setdefault("validation", {})["mode"] = cfg.validation
+    thr = cfg.threshold
+    if thr is None and cfg.validation == "classifier":
+        from aemot_core.classifier import PatchClassifier
+
+        thr = float(PatchClassifier(cfg.model_path).threshold)
+    if thr is not None:
+        overrides["validation"]["threshold"] = thr
+    if cfg.sample_us is not None:
+        overrides.setdefault("output", {})["sample_us"] = cfg.sample_us
+    core_cfg = load_config(cfg.core_config, preset=cfg.preset, overrides=overrides)
     mod_name, sep, attr = cfg.tracker_impl.partition(":")
     if not sep:
         raise ConfigError(f"tracker_impl {cfg.tracker_impl!r} is not module:factory")
@@ -441,51 +456,84 @@ class TrackerService:
                  self.cfg.verdict_mode if self.classify else "none",
                  self.cfg.verdict_delay_events)
 
-    def handle(self, payload: bytes, recv_ns: int) -> None:
-        """Decode and process one message from the events key."""
-        msg = self.decoder(payload, ("event_batch", "end_of_stream"),
-                           keys.events_key(self.rt.site, self.cfg.camera))
-        if msg is None:
+    def handle(self, items: list[tuple[bytes, int]]) -> None:
+        """Decode and process messages from the events key, in order.
+
+        Consecutive event batches of one stream are concatenated and processed by one core
+        call (results do not depend on chunking; it saves the per-call overhead when batches
+        are small or the tracker is catching up).
+        """
+        group: list[EventBatch] = []
+        key = keys.events_key(self.rt.site, self.cfg.camera)
+        for payload, _recv_ns in items:
+            msg = self.decoder(payload, ("event_batch", "end_of_stream"), key)
+            if msg is None:
+                continue
+            st = self.stream
+            if st is None or msg.src != st.src or (st.ended is not None):
+                self._flush(group)
+                if st is not None and st.ended is None:
+                    log.warning("stream from %s replaced by %s before its end", st.src, msg.src)
+                    self.finish_stream(None)
+                if isinstance(msg, EndOfStream) and (st is None or msg.src != st.src):
+                    self.stream = st = _Stream(msg.src, msg.seq)
+                elif isinstance(msg, EndOfStream):
+                    continue  # duplicate end of an ended stream
+                else:
+                    self.stream = st = _Stream(msg.src, msg.seq)
+                    if msg.seq != 0:
+                        log.warning("joined stream %s at seq %d (events before it were not "
+                                    "seen)", msg.src, msg.seq)
+                    self._new_tracker(msg)
+            if msg.seq != st.next_seq:
+                st.gaps += abs(msg.seq - st.next_seq)
+                self.counters["gaps"] += abs(msg.seq - st.next_seq)
+                self.decoder.count_external("seq_gap", f"events seq {msg.seq} where "
+                                            f"{st.next_seq} was expected", msg.src)
+            st.next_seq = msg.seq + 1
+            if isinstance(msg, EndOfStream):
+                self._flush(group)
+                self.finish_stream(msg)
+                continue
+            assert isinstance(msg, EventBatch)
+            group.append(msg)
+        self._flush(group)
+
+    def _flush(self, group: list[EventBatch]) -> None:
+        """Process a group of consecutive batches of the current stream, then ack the last."""
+        if not group:
             return
         st = self.stream
-        if st is None or msg.src != st.src or (st.ended is not None):
-            if st is not None and st.ended is None:
-                log.warning("stream from %s replaced by %s before its end", st.src, msg.src)
-                self.finish_stream(None)
-            if isinstance(msg, EndOfStream) and (st is None or msg.src != st.src):
-                self.stream = st = _Stream(msg.src, msg.seq)
-            elif isinstance(msg, EndOfStream):
-                return  # duplicate end of an ended stream
-            else:
-                self.stream = st = _Stream(msg.src, msg.seq)
-                if msg.seq != 0:
-                    log.warning("joined stream %s at seq %d (events before it were not seen)",
-                                msg.src, msg.seq)
-                self._new_tracker(msg)
-        if msg.seq != st.next_seq:
-            st.gaps += abs(msg.seq - st.next_seq)
-            self.counters["gaps"] += abs(msg.seq - st.next_seq)
-            self.decoder.count_external("seq_gap", f"events seq {msg.seq} where "
-                                        f"{st.next_seq} was expected", msg.src)
-        st.next_seq = msg.seq + 1
-        if isinstance(msg, EndOfStream):
-            self.finish_stream(msg)
-            return
-        assert isinstance(msg, EventBatch)
+        assert st is not None
         if not self._stamp_pending:
-            self._stamp_pending = msg.stamp_ns
+            self._stamp_pending = group[0].stamp_ns
+        events = group[0].events() if len(group) == 1 else \
+            np.concatenate([m.events() for m in group])
         try:
-            self._process(msg.events())
+            self._process(events)
         except AemotError as e:
-            st.rejected_batches += 1
-            self.counters["rejected_batches"] += 1
-            self.decoder.count_external("rejected_batch", f"batch {msg.seq}: {e}", msg.src)
-        st.events += msg.n
-        st.batches += 1
-        self.counters["events"] += msg.n
-        self.counters["batches"] += 1
+            if len(group) == 1:
+                self._reject(group[0], e)
+            else:  # find the bad batch: the core validated before changing any state
+                for m in group:
+                    try:
+                        self._process(m.events())
+                    except AemotError as e1:
+                        self._reject(m, e1)
+        n = sum(m.n for m in group)
+        st.events += n
+        st.batches += len(group)
+        self.counters["events"] += n
+        self.counters["batches"] += len(group)
         self.publish()
-        self.acker.ack(st.src, msg.seq, st.events)
+        self.acker.ack(st.src, group[-1].seq, st.events)
+        group.clear()
+
+    def _reject(self, msg: EventBatch, err: Exception) -> None:
+        assert self.stream is not None
+        self.stream.rejected_batches += 1
+        self.counters["rejected_batches"] += 1
+        self.decoder.count_external("rejected_batch", f"batch {msg.seq}: {err}", msg.src)
 
     def _process(self, events: np.ndarray) -> None:
         """Run the core over one batch, closing sync verdict windows at their boundaries."""
@@ -603,13 +651,20 @@ def main(cfg: TrackerServiceConfig, session: Any, stop: threading.Event,
     try:
         while not stop.is_set():
             try:
-                payload, recv_ns = svc.inbox.get(timeout=0.02)
+                items = [svc.inbox.get(timeout=0.02)]
             except queue.Empty:
                 svc.pump()
                 svc.publish()
                 svc.acker.tick()
             else:
-                svc.handle(payload, recv_ns)
+                n = 0
+                while n < cfg.coalesce_messages:  # take what is already waiting, bounded
+                    try:
+                        items.append(svc.inbox.get_nowait())
+                    except queue.Empty:
+                        break
+                    n += 1
+                svc.handle(items)
                 svc.pump()
             if time.monotonic() - last_status > 1.0:
                 last_status = time.monotonic()
@@ -621,12 +676,13 @@ def main(cfg: TrackerServiceConfig, session: Any, stop: threading.Event,
                 break
         if svc.stream is not None and svc.stream.ended is None:
             log.info("stopping mid-stream: flushing what was processed")
+            items = []
             while True:  # process what was already received before the stop
                 try:
-                    payload, recv_ns = svc.inbox.get_nowait()
+                    items.append(svc.inbox.get_nowait())
                 except queue.Empty:
                     break
-                svc.handle(payload, recv_ns)
+            svc.handle(items)
             if svc.stream is not None and svc.stream.ended is None:
                 svc.finish_stream(None)
         rt.state = "draining"
