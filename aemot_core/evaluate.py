@@ -137,15 +137,18 @@ def load_tracks(path: str | Path) -> np.ndarray:
                 if out.dtype[name].kind == "f":
                     out[name] = np.nan
                 continue
-            col = table.column(name).to_numpy(zero_copy_only=False)
             if name == "status":
-                code = np.full(col.shape, -1, np.int8)
-                code[col == "valid"] = int(TrackStatus.VALID)
-                code[col == "candidate"] = int(TrackStatus.CANDIDATE)
-                if (code < 0).any():
+                import pyarrow.compute as pc
+
+                st = table.column(name)
+                is_valid = pc.equal(st, "valid").to_numpy(zero_copy_only=False)
+                is_cand = pc.equal(st, "candidate").to_numpy(zero_copy_only=False)
+                if not (is_valid | is_cand).all():
                     raise ValueError("status")
-                out[name] = code
+                out[name] = np.where(is_valid, int(TrackStatus.VALID),
+                                     int(TrackStatus.CANDIDATE))
             else:
+                col = table.column(name).to_numpy(zero_copy_only=False)
                 if col.dtype.kind not in "iuf":
                     raise ValueError(name)
                 out[name] = col
@@ -203,57 +206,45 @@ def _infer_age(tracks: np.ndarray) -> int:
 
 def _tracks_at_samples(tracks: np.ndarray, tau: np.ndarray, max_age: int, extrapolate: bool
                        ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per sample time: (track ids, x, y) of identified (valid) tracks."""
-    out_k: list[np.ndarray] = []
-    out_id: list[np.ndarray] = []
-    out_x: list[np.ndarray] = []
-    out_y: list[np.ndarray] = []
-    if tracks.size:
-        order = np.lexsort((tracks["t_us"], tracks["track_id"]))
-        tr = tracks[order]
-        tid = tr["track_id"]
-        starts = np.flatnonzero(np.r_[True, tid[1:] != tid[:-1]])
-        ends = np.r_[starts[1:], tid.size]
-        for a, b in zip(starts, ends):
-            rows = tr[a:b]
-            t = rows["t_us"]
-            k0 = int(np.searchsorted(tau, t[0], side="left"))
-            k1 = int(np.searchsorted(tau, t[-1] + max_age, side="right"))
-            if k1 <= k0:
-                continue
-            ks = np.arange(k0, k1)
-            idx = np.searchsorted(t, tau[ks], side="right") - 1
-            ok = idx >= 0
-            ks, idx = ks[ok], idx[ok]
-            age = tau[ks] - t[idx]
-            r = rows[idx]
-            ok = (age <= max_age) & (r["status"] == int(TrackStatus.VALID))
-            ks, r, age = ks[ok], r[ok], age[ok]
-            x = r["x"].astype(float)
-            y = r["y"].astype(float)
-            if extrapolate:
-                vx = np.where(np.isfinite(r["vx"]), r["vx"], 0.0)
-                vy = np.where(np.isfinite(r["vy"]), r["vy"], 0.0)
-                x = x + vx * age * 1e-6
-                y = y + vy * age * 1e-6
-            out_k.append(ks)
-            out_id.append(r["track_id"])
-            out_x.append(x)
-            out_y.append(y)
+    """Per sample time: (track ids, x, y) of identified (valid) tracks.
+
+    Row i of a track is the track's latest row for the sample times in
+    ``[t_i, min(t_next, t_i + max_age + 1))``; vectorised over all rows.
+    """
     res: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = [
         (np.zeros(0, np.int64), np.zeros(0), np.zeros(0)) for _ in range(tau.size)]
-    if out_k:
-        k = np.concatenate(out_k)
-        ids = np.concatenate(out_id)
-        xs = np.concatenate(out_x)
-        ys = np.concatenate(out_y)
-        order = np.lexsort((ids, k))
-        k, ids, xs, ys = k[order], ids[order], xs[order], ys[order]
-        bounds = np.searchsorted(k, np.arange(tau.size + 1))
-        for i in range(tau.size):
-            a, b = bounds[i], bounds[i + 1]
-            if b > a:
-                res[i] = (ids[a:b], xs[a:b], ys[a:b])
+    if tracks.size == 0 or tau.size == 0:
+        return res
+    order = np.lexsort((tracks["t_us"], tracks["track_id"]))
+    tr = tracks[order]
+    t = np.ascontiguousarray(tr["t_us"])
+    tid = np.ascontiguousarray(tr["track_id"])
+    last = np.r_[tid[1:] != tid[:-1], True]
+    t_next = np.where(last, np.iinfo(np.int64).max, np.r_[t[1:], 0])
+    end = np.minimum(t_next, t + max_age + 1)            # exclusive
+    k0 = np.searchsorted(tau, t, side="left")
+    k1 = np.searchsorted(tau, end, side="left")
+    cnt = np.maximum(k1 - k0, 0)
+    rows = np.repeat(np.arange(t.size), cnt)
+    if rows.size == 0:
+        return res
+    ks = np.repeat(k0, cnt) + (np.arange(rows.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    r = tr[rows]
+    ok = r["status"] == int(TrackStatus.VALID)
+    r, ks = r[ok], ks[ok]
+    age = tau[ks] - r["t_us"]
+    x = r["x"].astype(float)
+    y = r["y"].astype(float)
+    if extrapolate:
+        x = x + np.where(np.isfinite(r["vx"]), r["vx"], 0.0) * age * 1e-6
+        y = y + np.where(np.isfinite(r["vy"]), r["vy"], 0.0) * age * 1e-6
+    ids = r["track_id"].astype(np.int64)
+    o = np.lexsort((ids, ks))
+    ks, ids, x, y = ks[o], ids[o], x[o], y[o]
+    bounds = np.searchsorted(ks, np.arange(tau.size + 1))
+    for i in np.flatnonzero(np.diff(bounds)):
+        a, b = bounds[i], bounds[i + 1]
+        res[i] = (ids[a:b], x[a:b], y[a:b])
     return res
 
 
@@ -319,7 +310,8 @@ def hota(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> dict[str, f
     fn = np.zeros(na)
     fp = np.zeros(na)
     loc = np.zeros(na)
-    mcount = np.zeros((na, gt_u.size, tr_u.size))
+    keys: list[list[np.ndarray]] = [[] for _ in range(na)]   # matched (gt, track) pair keys
+    ntr = tr_u.size
     for gix, tix, sim in idx_frames:
         if gix.size == 0 or tix.size == 0:
             fn += gix.size
@@ -334,12 +326,15 @@ def hota(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> dict[str, f
             fn[a] += gix.size - m
             fp[a] += tix.size - m
             loc[a] += sim[r[ok], c[ok]].sum()
-            mcount[a, gix[r[ok]], tix[c[ok]]] += 1
+            keys[a].append(gix[r[ok]].astype(np.int64) * ntr + tix[c[ok]])
     deta = tp / np.maximum(1.0, tp + fn + fp)
     assa = np.zeros(na)
     for a in range(na):
-        mc = mcount[a]
-        ass = mc / np.maximum(1.0, gcount[:, None] + tcount[None, :] - mc)
+        if not keys[a]:
+            continue
+        uk, mc = np.unique(np.concatenate(keys[a]), return_counts=True)
+        g, t = uk // ntr, uk % ntr
+        ass = mc / np.maximum(1.0, gcount[g] + tcount[t] - mc)
         assa[a] = (mc * ass).sum() / max(1.0, tp[a])
     loca = np.maximum(1e-10, loc) / np.maximum(1e-10, tp)
     h = np.sqrt(deta * assa)
@@ -481,23 +476,36 @@ def _mot_summary(mm: Any, acc: Any) -> dict[str, Any]:
     return out
 
 
-def _interp_gt(gt: np.ndarray, t_us: int, step: int) -> np.ndarray:
-    """GT rows at ``t_us`` (linear interpolation between the two bracketing samples)."""
-    t0 = (t_us // step) * step
-    a0 = np.searchsorted(gt["t_us"], t0, "left")
-    b0 = np.searchsorted(gt["t_us"], t0, "right")
-    r0 = gt[a0:b0]
-    if t_us == t0 or r0.size == 0:
-        return r0
-    a1 = np.searchsorted(gt["t_us"], t0 + step, "left")
-    b1 = np.searchsorted(gt["t_us"], t0 + step, "right")
-    r1 = gt[a1:b1]
-    common, i0, i1 = np.intersect1d(r0["id"], r1["id"], return_indices=True)
-    out = r0[i0].copy()
-    w = (t_us - t0) / step
-    out["x"] = r0["x"][i0] * (1 - w) + r1["x"][i1] * w
-    out["y"] = r0["y"][i0] * (1 - w) + r1["y"][i1] * w
-    return out
+class _GtIndex:
+    """Ground-truth rows by sample index (contiguous times, one searchsorted for all)."""
+
+    def __init__(self, gt: np.ndarray, step: int) -> None:
+        self.gt = gt
+        self.step = step
+        t = np.ascontiguousarray(gt["t_us"])
+        n = int(t[-1] // step) + 2 if t.size else 1
+        grid = np.arange(n + 1, dtype=np.int64) * step
+        self.lo = np.searchsorted(t, grid, "left")
+        self.hi = np.searchsorted(t, grid, "right")
+
+    def rows(self, k: int) -> np.ndarray:
+        if k < 0 or k >= self.lo.size:
+            return self.gt[:0]
+        return self.gt[self.lo[k]:self.hi[k]]
+
+    def at(self, t_us: int) -> np.ndarray:
+        """Rows at ``t_us``, linearly interpolated between the bracketing samples."""
+        k = int(t_us // self.step)
+        r0 = self.rows(k)
+        if t_us == k * self.step or r0.size == 0:
+            return r0
+        r1 = self.rows(k + 1)
+        _, i0, i1 = np.intersect1d(r0["id"], r1["id"], return_indices=True)
+        out = r0[i0].copy()
+        w = (t_us - k * self.step) / self.step
+        out["x"] = r0["x"][i0] * (1 - w) + r1["x"][i1] * w
+        out["y"] = r0["y"][i0] * (1 - w) + r1["y"][i1] * w
+        return out
 
 
 def _latency(scene: Any, tracks: np.ndarray, s: EvalSettings) -> dict[str, Any]:
@@ -527,21 +535,35 @@ def _latency(scene: Any, tracks: np.ndarray, s: EvalSettings) -> dict[str, Any]:
         valid = valid[order]
         times, starts = np.unique(valid["t_us"], return_index=True)
         ends = np.r_[starts[1:], valid.size]
+        gidx = _GtIndex(scene.gt, step)
+        t_first_arr = np.full(int(max(t_first, default=0)) + 1, 1 << 62, np.int64)
+        for i, v in t_first.items():
+            t_first_arr[i] = v
+        done = np.zeros_like(t_first_arr, dtype=bool)
         for t, a, b in zip(times.tolist(), starts, ends):
-            g = _interp_gt(scene.gt, int(t), step)
+            g = gidx.at(int(t))
             g = g[g["visible"] > 0]
             if g.size == 0:
                 continue
-            pending = np.array([(int(i) not in acquired) and (t_first.get(int(i), 1 << 62) <= t)
-                                for i in g["id"]], bool)
+            gid = g["id"].astype(np.int64)
+            known = gid < t_first_arr.size
+            pending = np.zeros(gid.size, bool)
+            pending[known] = (~done[gid[known]]) & (t_first_arr[gid[known]] <= t)
             if not pending.any():
                 continue
             rows = valid[a:b]
-            r, c, _ = _match(rows["x"], rows["y"], g["x"], g["y"], s.gate(g["a"]))
+            gate = s.gate(g["a"])
+            # cheap pre-check: is any valid track within the gate of a pending object?
+            d = np.hypot(rows["x"][:, None] - g["x"][pending][None, :],
+                         rows["y"][:, None] - g["y"][pending][None, :])
+            if not (d <= gate[pending][None, :]).any():
+                continue
+            _, c, _ = _match(rows["x"], rows["y"], g["x"], g["y"], gate)
             for j in c:
-                oid = int(g["id"][j])
                 if pending[j]:
+                    oid = int(gid[j])
                     acquired[oid] = int(t)
+                    done[oid] = True
     lat_ms = np.array([(acquired[i] - t_first[i]) / 1000.0 for i in acquired], float)
     big = [i for i in t_first if n_ev[i] >= s.latency_min_events]
     big_acq = sum(1 for i in big if i in acquired)
