@@ -1,0 +1,193 @@
+"""Tracking-quality baseline on the simulator presets, with and without the classifier.
+
+Usage::
+
+    python benchmarks/quality.py                       # all presets, 3 s, both validation modes
+    python benchmarks/quality.py --presets sparse,dense --duration-s 1 --modes rule
+    python benchmarks/quality.py --cache build/quality --out benchmarks/results
+
+For every preset: simulate it with the fixed seed of :data:`SEEDS` (seeds 9001-9007 are
+reserved for classifier training, see ``aemot_core/classifier/build_default.py``) into the cache
+(reused when the generator version and the parameters match); run the tracker offline
+(``bees`` configuration, :func:`aemot_core.runner.run_offline`, verdicts answered every 1000
+events) in validation mode ``rule`` (the paper's without-classifier rule) and ``classifier``
+(the default model shipped in ``aemot_core/classifier``, its own threshold); score it with
+:func:`aemot_core.evaluate.evaluate` (5 ms samples, Hungarian, gate max(10 px, 2 a)).
+
+Writes ``quality.md`` (the table for the README) and ``quality.json`` (everything) to
+``--out``, and prints the table. The tracker runs single-threaded; the throughput column is the
+tracker's own (simulation and evaluation excluded) and depends on the machine's load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from aemot_core.evaluate import EvalSettings, evaluate, load_tracks  # noqa: E402
+from aemot_core.outputs import TrackCsvWriter  # noqa: E402
+from aemot_core.sim import (GENERATOR_VERSION, preset_spec, read_scene, simulate,  # noqa: E402
+                            write_scene)
+
+log = logging.getLogger("quality")
+
+SEEDS = {"swarm": 11, "sparse": 12, "dense": 13, "clutter": 14}
+CHUNK_EVENTS = 1_000_000
+
+
+def scene_for(preset: str, duration_s: float, cache: Path) -> Path:
+    """Simulate (or reuse) the scene of ``preset``; return its directory."""
+    spec = preset_spec(preset, {"duration_s": duration_s})
+    d = cache / "scenes" / f"{preset}_s{SEEDS[preset]}_{duration_s:g}s"
+    meta_p = d / "meta.json"
+    if meta_p.is_file():
+        meta = json.loads(meta_p.read_text())
+        if (meta.get("generator") == GENERATOR_VERSION
+                and meta.get("parameters") == spec.model_dump(mode="json")
+                and meta.get("seed") == SEEDS[preset]):
+            return d
+    t0 = time.perf_counter()
+    scene = simulate(spec, seed=SEEDS[preset])
+    write_scene(scene, d)
+    log.info("simulated %s in %.1f s", d.name, time.perf_counter() - t0)
+    return d
+
+
+def run_tracker(scene_dir: Path, mode: str, out_csv: Path) -> dict:
+    """Track a scene in validation mode ``mode``; write tracks.csv; return run facts."""
+    from aemot_core.config import load_config
+    from aemot_core.runner import run_offline
+    from aemot_core.tracker import Tracker
+
+    scene = read_scene(scene_dir, mmap=True)
+    classify = None
+    overrides: dict = {"validation": {"mode": mode}}
+    model = None
+    if mode == "classifier":
+        from aemot_core.classifier import PatchClassifier
+
+        clf = PatchClassifier()
+        classify = clf.predict
+        overrides["validation"]["threshold"] = float(clf.threshold)
+        model = clf.path.name
+    cfg = load_config(None, preset="bees", overrides=overrides)
+    tracker = Tracker(cfg, scene.width, scene.height)
+    ev = scene.events
+    chunks = (np.asarray(ev[i:i + CHUNK_EVENTS]) for i in range(0, ev.shape[0], CHUNK_EVENTS))
+    t0 = time.perf_counter()
+    with TrackCsvWriter(out_csv) as w:
+        def on_updates(upd):
+            if upd.samples.shape[0]:
+                w.write(upd.samples)
+        run_offline(tracker, chunks, classify=classify, verdict_delay_events=1000,
+                    on_updates=on_updates)
+    wall = time.perf_counter() - t0
+    st = tracker.stats
+    return {"mode": mode, "model": model, "wall_s": round(wall, 2),
+            "tracker_me_per_s": round(ev.shape[0] / wall / 1e6, 4) if wall > 0 else None,
+            "created": st.get("created"), "promoted": st.get("promoted"),
+            "deleted": st.get("deleted")}
+
+
+def _cell(v: dict, fmt: str) -> str:
+    if v.get("mean") is None:
+        return "–"
+    return f"{format(v['mean'], fmt)} (±{format(v['std'], fmt)})"
+
+
+def _num(v, fmt: str) -> str:
+    return "–" if v is None else format(v, fmt)
+
+
+def markdown(rows: list[dict], header: str) -> str:
+    lines = [header, "",
+             "| scene | validation | labelled | true tracks | false tracks | precision | recall "
+             "| MOTA | IDF1 | ID sw | HOTA | latency median (ms) | tracker Me/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        p, m, h, lat = r["eval"]["paper"], r["eval"]["mot"], r["eval"]["hota"], r["eval"]["latency"]
+        labelled = p["labelled"]["mean"] or 0.0
+        lines.append(
+            f"| {r['preset']} | {r['run']['mode']} | {labelled:.1f} | "
+            f"{_cell(p['true_tracks'], '.2f')} | {_cell(p['false_tracks'], '.2f')} | "
+            f"{_cell(p['precision'], '.2f')} | {_cell(p['recall'], '.2f')} | "
+            f"{_num(m.get('mota') if labelled else None, '.3f')} | "
+            f"{_num(m.get('idf1') if labelled else None, '.3f')} | "
+            f"{m.get('num_switches', '–') if labelled else '–'} | "
+            f"{_num(h.get('hota') if labelled else None, '.3f')} | "
+            f"{_num(lat.get('median_ms'), '.1f')} | {_num(r['run']['tracker_me_per_s'], '.3f')} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="swarm,sparse,dense,clutter")
+    ap.add_argument("--modes", default="rule,classifier")
+    ap.add_argument("--duration-s", type=float, default=3.0)
+    ap.add_argument("--cache", type=Path, default=REPO / "build" / "quality")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    presets = [p for p in a.presets.split(",") if p]
+    modes = [m for m in a.modes.split(",") if m]
+    if "classifier" in modes:
+        try:
+            import aemot_core.classifier  # noqa: F401
+        except ImportError:
+            log.warning("aemot_core.classifier not importable: skipping the classifier mode")
+            modes = [m for m in modes if m != "classifier"]
+    a.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    scenes = {}
+    for preset in presets:
+        d = scene_for(preset, a.duration_s, a.cache)
+        scenes[preset] = json.loads((d / "meta.json").read_text())
+        for mode in modes:
+            csv = a.cache / "tracks" / f"{d.name}_{mode}.csv"
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            log.info("tracking %s (%s)", d.name, mode)
+            run = run_tracker(d, mode, csv)
+            res = evaluate(read_scene(d, mmap=True), load_tracks(csv), EvalSettings())
+            log.info("%s %s: precision %s recall %s (%.1f s tracking)", preset, mode,
+                     res["paper"]["precision"]["mean"], res["paper"]["recall"]["mean"],
+                     run["wall_s"])
+            rows.append({"preset": preset, "scene": d.name, "run": run, "eval": res})
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                                capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:
+        commit = "?"
+    splits = "; ".join(
+        f"{p}: {m['event_rate_split']['total_me_per_s']:.2f} Me/s (objects "
+        f"{m['event_rate_split']['object_fraction']:.0%}, foliage "
+        f"{m['event_rate_split']['foliage_fraction']:.0%}), "
+        f"{m['visible_objects']['mean']:.0f} objects visible"
+        for p, m in scenes.items())
+    header = (
+        f"Tracking quality on simulated scenes ({a.duration_s:g} s each, seeds "
+        f"{', '.join(f'{p} {SEEDS[p]}' for p in presets)}; {GENERATOR_VERSION}; commit "
+        f"{commit}). Tracker: `bees` configuration, `run_offline`, verdicts every 1000 events. "
+        f"Metric: `aemot eval` — every 5 ms, valid tracks vs labelled objects (visible, ≥ 1 "
+        f"labelled event in the last 5 ms), Hungarian on centre distance with gate "
+        f"max(10 px, 2a); mean (±std) over samples as in the paper's Table I. Scenes: "
+        f"{splits}. Regenerate with `python benchmarks/quality.py`.")
+    md = markdown(rows, header)
+    (a.out / "quality.md").write_text(md, encoding="utf-8")
+    (a.out / "quality.json").write_text(json.dumps(
+        {"header": header, "rows": rows, "scenes": scenes}, indent=2) + "\n", encoding="utf-8")
+    sys.stdout.write(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
