@@ -10,10 +10,19 @@ Pixel model (per pixel, log intensity ``L = log(max(I, min_intensity))``):
 * refractory period: after an event the pixel is held in reset for ``refr_us``; while held, the
   reference follows the input, and on release it equals the input (changes during the dead
   time are lost, as in a real DVS pixel);
-* a pixel is evaluated only when its input can change: inside an object's bounding box (this
-  step or the previous one) every ``step_us``, and in the foliage's active area every
+* a pixel is evaluated only when its input can change: inside an object's bounding box (at the
+  object's previous and current evaluation) on the object's own sub-grid of ``step_us`` steps
+  (fast objects every step, slow ones less often, so that no object moves more than
+  ``max_object_step_px`` between evaluations), and in the foliage's active area every
   ``foliage.dt_us`` (the foliage layer is linear in time in between). Everything else is
-  static and silent (its noise is added statistically by the renderer).
+  static and silent (its noise is added statistically by the renderer);
+* fast path: a pixel outside its refractory hold whose new input lies strictly between
+  ``exp(ref - c_off)`` and ``exp(ref + c_on)`` cannot fire, so most evaluations need no log.
+
+Pixel state (all (height, width) arrays): ``iprev`` input at the last evaluation (linear),
+``tprev`` its time (µs), ``ref`` reference level (log), ``hi``/``lo`` = ``exp(ref + c_on)``,
+``exp(ref - c_off)``, ``tblock`` end of the refractory hold (µs), ``own``/``own_prev`` label
+owners, plus scratch ``cur``, ``best``, ``stamp`` and 16 px ``tiles``.
 
 Labels: during each evaluation the top-most object whose coverage at the pixel is at least
 ``own_thr`` owns the pixel; an event is labelled with the owner now, or else with the owner at
