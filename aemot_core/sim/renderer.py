@@ -58,12 +58,16 @@ class Scene:
         :data:`GT_DTYPE` rows sorted by (t_us, id).
     meta : dict
         Sensor size, duration, seed, preset, parameters, counts, generator version.
+    source : numpy.ndarray or None
+        int8 per event, what produced it (``SOURCE_*`` codes: object, foliage, shot noise, hot
+        pixel, background); simulated scenes only, not written to disk.
     """
 
     events: np.ndarray
     labels: np.ndarray
     gt: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    source: np.ndarray | None = None
 
     @property
     def width(self) -> int:
@@ -262,9 +266,7 @@ def simulate(spec: SceneSpec, seed: int = 0, chunk_ms: float = 100.0) -> Scene:
                         "total": round(wall, 3)}
     log.info("simulated %s: %d events in %.2f s (%.2f Me/s), %d objects", spec.preset, ev.size,
              wall, ev.size / spec.duration_s / 1e6, objs.n)
-    scene = Scene(ev, labels, gt, meta)
-    scene.source = source  # type: ignore[attr-defined]
-    return scene
+    return Scene(ev, labels, gt, meta, source)
 
 
 def _meta(spec: SceneSpec, seed: int, objs: ObjectSet, fol: FoliageLayer | None,
