@@ -300,24 +300,20 @@ class Pipeline:
 
 def run_up(cfg: UpConfig) -> int:
     """Run the pipeline with SIGINT/SIGTERM forwarding; return the exit code."""
+    from services.common.runtime import StopFlag
+
     pipe = Pipeline(cfg)
-    old = {}
 
-    def on_signal(signum: int, frame: Any) -> None:
-        if pipe.stop.is_set():
-            log.warning("second %s: killing the pipeline", signal.Signals(signum).name)
-            for ch in pipe.children.values():
-                if ch.proc.poll() is None:
-                    ch.proc.kill()
-            return
-        log.info("%s: stopping the pipeline", signal.Signals(signum).name)
-        pipe.stop.set()
+    def kill_all() -> None:
+        log.warning("second signal: killing the pipeline")
+        for ch in pipe.children.values():
+            if ch.proc.poll() is None:
+                ch.proc.kill()
 
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, on_signal)
+    flag = StopFlag(on_second=kill_all)
+    flag.event = pipe.stop
+    flag.install()
     try:
         return pipe.run()
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+        flag.restore()

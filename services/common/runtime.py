@@ -151,29 +151,65 @@ class ServiceRuntime:
 
 
 class StopFlag:
-    """SIGINT/SIGTERM handling: the first signal sets :attr:`event`, a second one exits hard."""
+    """SIGINT/SIGTERM handling: the first signal sets :attr:`event`, a second one exits hard.
 
-    def __init__(self) -> None:
+    The handler itself only writes the signal number to a pipe (async-signal-safe); a watcher
+    thread sets the :class:`threading.Event`. Setting the event from the handler could
+    deadlock: the handler runs on the main thread, which may hold the event's own lock at that
+    moment (inside ``event.wait``), and that lock is not reentrant.
+
+    Parameters
+    ----------
+    on_second : callable, optional
+        Called (on the watcher thread) for the second signal instead of exiting with 130.
+    """
+
+    def __init__(self, on_second: Callable[[], Any] | None = None) -> None:
         self.event = threading.Event()
         self.signal_name = ""
+        self.on_second = on_second
         self._old: dict[int, Any] = {}
+        self._count = 0
+        self._r = self._w = -1
 
     def install(self) -> None:
         """Install the handlers (main thread only)."""
         if threading.current_thread() is not threading.main_thread():
             return
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        threading.Thread(target=self._watch, name="aemot-signals", daemon=True).start()
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old[sig] = signal.signal(sig, self._handle)
 
     def _handle(self, signum: int, frame: Any) -> None:
-        name = signal.Signals(signum).name
-        if self.event.is_set():
-            log.warning("second %s: exiting immediately", name)
-            logging.shutdown()
-            os._exit(130)
-        self.signal_name = name
-        log.info("%s received: stopping", name)
-        self.event.set()
+        self._count += 1
+        try:
+            os.write(self._w, bytes([signum]))
+        except OSError:  # pipe full or closed: the first signal is already being handled
+            pass
+
+    def _watch(self) -> None:
+        seen = 0
+        while True:
+            try:
+                data = os.read(self._r, 1)
+            except OSError:
+                return
+            if not data:
+                return
+            seen += 1
+            name = signal.Signals(data[0]).name
+            if seen == 1:
+                self.signal_name = name
+                log.info("%s received: stopping", name)
+                self.event.set()
+            elif self.on_second is not None:
+                self.on_second()
+            else:
+                log.warning("second %s: exiting immediately", name)
+                logging.shutdown()
+                os._exit(130)
 
     def restore(self) -> None:
         """Restore the previous handlers."""

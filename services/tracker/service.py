@@ -408,9 +408,15 @@ class TrackerService:
                 else:
                     no_worker_since = None
                 if now - t0 >= self.cfg.verdict_timeout_s:
-                    log.warning("verdict window %d still misses %d verdict(s) after %.1f s; "
-                                "applying without them", w, self._win_unresolved[w],
-                                now - t0)
+                    if not self.dispatcher.workers:
+                        self._degraded = True
+                        log.warning("no classifier worker for %.1f s: applying verdict windows "
+                                    "without waiting (requests stay queued and apply late)",
+                                    now - t0)
+                    else:
+                        log.warning("verdict window %d still misses %d verdict(s) after %.1f s; "
+                                    "applying without them", w, self._win_unresolved[w],
+                                    now - t0)
                     break
             self.counters["boundary_wait_s"] += time.monotonic() - t0
         results = self._win_results.pop(w, [])

@@ -130,6 +130,7 @@ class TrackBoard:
         self.t_us: int | None = None
         self.state = "waiting"
         self.events_processed = 0
+        self.tracker_live = (0, 0)
         self.created = self.promoted = self.deleted = 0
         self.updates = 0
         self._last_seq = -1
@@ -163,6 +164,7 @@ class TrackBoard:
             self.state = "live"
             self.updates += 1
             self.events_processed = max(self.events_processed, int(msg.events_processed))
+            self.tracker_live = (int(msg.live_valid), int(msg.live_candidates))
             self._ev_rate.add(now, self.events_processed)
             self._upd_rate.add(now, self.updates)
             if msg.src_stamp_ns:
@@ -303,6 +305,8 @@ class TrackBoard:
                     "updates_per_s": round(self._upd_rate.rate(now), 1),
                     "valid": n_valid, "candidates": n_cand,
                     "shown": len(tracks),
+                    "tracker_valid": self.tracker_live[0],
+                    "tracker_candidates": self.tracker_live[1],
                     "latency_ms_p50": lat_p50, "latency_ms": lat_last,
                     "created": self.created, "promoted": self.promoted,
                     "deleted": self.deleted, "streams": self.streams,

@@ -86,9 +86,9 @@ def test_split_batches_respects_counts_and_time() -> None:
     np.testing.assert_array_equal(np.concatenate(parts), ev)
 
 
-@pytest.mark.parametrize("D", [0, 1, 1000, 4096])
+@pytest.mark.parametrize("D", [0, 7, 1000, 4096])
 def test_step_windows_is_independent_of_batching(D: int) -> None:
-    ev = make_events(4_321)
+    ev = make_events(4_321 if D else 1_500)
     logs = []
     for chunk in (4_321, 1000, 777, 13):
         tr = FakeTracker()

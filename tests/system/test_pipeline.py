@@ -277,3 +277,116 @@ def test_remote_style_worker_through_a_router(tmp_path: Path) -> None:
         assert t["events"] == 30_000
     finally:
         c.close()
+
+
+@pytest.fixture(scope="module")
+def sim_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A rendered 0.4 s 'sparse' scene (objects get promoted by the default model)."""
+    d = tmp_path_factory.mktemp("scene")
+    r = _aemot("simulate", "sparse", "-o", str(d / "scene"), "--duration-s", "0.4", "--seed", "3",
+               timeout=120)
+    assert r.returncode == 0, r.stderr
+    return d / "scene" / "events.npy"
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("D", [1000, 0])
+def test_real_core_matches_offline_aemot_track(tmp_path: Path, sim_scene: Path, D: int) -> None:
+    """The acceptance check: same tracks.csv and lifecycle file as offline `aemot track`."""
+    off = tmp_path / "offline"
+    off.mkdir()
+    r = _aemot("track", str(sim_scene), "-o", str(off / "tracks.csv"), "--lifecycle",
+               str(off / "lifecycle.csv"), "--verdict-delay-events", str(D), "--no-progress",
+               timeout=120)
+    assert r.returncode == 0, r.stderr
+    up = tmp_path / "up"
+    r = _aemot("up", "--input", str(sim_scene), "--out-dir", str(up), "--workers", "2",
+               "--speed", "max", "--verdict-delay", str(D), "--timeout", "120", timeout=130)
+    assert r.returncode == 0, r.stderr + (up / "logs" / "tracker.log").read_text()[-3000:]
+    assert (up / "tracks.csv").read_bytes() == (off / "tracks.csv").read_bytes()
+    assert (up / "lifecycle.csv").read_bytes() == (off / "lifecycle.csv").read_bytes()
+    life = (up / "lifecycle.csv").read_text()
+    assert ",promote," in life  # verdict timing matters in this scene
+    run = json.loads((up / "summary.json").read_text())["run"]
+    assert run["verdicts_late"] == 0 and run["verdicts_failed"] == 0
+
+
+@pytest.mark.timeout(60)
+def test_tracking_continues_without_workers_and_late_verdicts_apply(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 60_000, dt_us=50)  # 3 s of events at 20 k/s
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--exit-on-eos",
+                "--wait-subscribers", "1", "--verdict-timeout", "0.5", hub=True)
+        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime")
+        c.wait_log("trk", "no classifier worker for", 20)  # degraded: keeps tracking
+        c.start("w1", "classifier", "--classifier", FAKE_CLF)
+        assert c.wait_exit("trk", 40) == 0, c.log("trk")
+        t = c.summary("trk")["summary"]
+        assert t["events"] == 60_000 and t["samples"] == 600
+        assert t["verdicts_late"] > 0  # queued while no worker was alive, applied on arrival
+        assert t["verdicts_applied"] == 60_000 // fakes.REQUEST_EVERY
+        assert t["verdicts_failed"] == 0
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(60)
+def test_hung_worker_is_detected_and_its_requests_retried(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 100_000, dt_us=20)  # 2 s at 50 k/s
+    c = Cluster(tmp_path / "run")
+    try:
+        _start_pipeline(c, ["w1", "w2"], ("--verdict-mode", "asap", "--request-timeout", "1"),
+                        env={"AEMOT_TEST_CLF_DELAY_MS": "5"})
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime")
+        c.wait_log("trk", "new stream", 20)
+        time.sleep(0.5)
+        c.signal("w2", signal.SIGSTOP)
+        try:
+            c.wait_log("trk", "classifier worker w2 left", 5)  # lease 1 s
+            assert c.wait_exit("trk", 40) == 0, c.log("trk")
+        finally:
+            c.signal("w2", signal.SIGCONT)
+        t = c.summary("trk")["summary"]
+        assert t["verdicts_failed"] == 0
+        assert t["verdicts_applied"] == 100_000 // fakes.REQUEST_EVERY
+    finally:
+        c.close()
+
+
+@pytest.mark.timeout(60)
+def test_sigint_to_aemot_up_stops_the_pipeline_cleanly(tmp_path: Path) -> None:
+    _write_events(tmp_path / "ev.npy", 200_000, dt_us=50)  # 10 s of events
+    out = tmp_path / "out"
+    code = "import sys; from aemot_core.cli import main; sys.argv[0] = 'aemot'; main()"
+    p = subprocess.Popen([sys.executable, "-c", code, "up", "--input", str(tmp_path / "ev.npy"),
+                          "--out-dir", str(out), "--workers", "2", "--tracker-impl", FAKE_CORE,
+                          "--classifier", FAKE_CLF], cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and "new stream" not in _read(out / "logs" /
+                                                                      "tracker.log"):
+            time.sleep(0.1)
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=20)
+        assert p.returncode == 0, err
+        assert time.monotonic() - t0 < 10
+    finally:
+        if p.poll() is None:
+            p.kill()
+    for name in ("source", "tracker", "sink", "worker1", "worker2"):
+        assert "stopped" in _read(out / "logs" / f"{name}.log"), name
+    rows = (out / "tracks.csv").read_text().splitlines()
+    assert rows[0].startswith("t_us,track_id") and len(rows) > 10
+    run = json.loads((out / "summary.json").read_text())["run"]
+    assert run["exit_code"] == 0 and run["events_sent"] == run["events_tracked"]
+
+
+def _read(p: Path) -> str:
+    try:
+        return p.read_text(errors="replace")
+    except OSError:
+        return ""
