@@ -46,7 +46,7 @@ def test_refresh_gate_coefficients_match_naive(form):
                       rng.uniform(1, 6), rng.uniform(-7, 7), 0, rng.normal(0, 1),
                       rng.normal(0, 1)])
         b.x[i] = x
-        K._refresh_gate(b.ti, b.tf, b.x, b.cell_head, tr._prm, i)
+        K._refresh_gate(b.ti, b.tf, b.x, b.cell_head, tr._pi, tr._pf, i)
         for _ in range(5):
             sigma = float(rng.choice([-1.0, 1.0]))
             xi = x[0:2] + rng.normal(0, 4, 2)

@@ -40,9 +40,13 @@ def _first_valid_track(upd: TrackUpdates) -> np.ndarray:
 @pytest.mark.parametrize("form,a,b", [("inverse", 2.0, 1.5), ("inverse_squared", 3.0, 1.5)])
 @pytest.mark.parametrize("seed", [0, 3])
 def test_single_blob_detected_and_tracked(form, a, b, seed):
-    """Detection within 10 ms; one valid track; median position error < 0.5 px over its life;
-    λ1, λ2 within 20 % of sqrt(a² + 1/12), sqrt(b² + 1/12) (pixel rounding, see PIXEL_VAR);
-    polarity offset within 0.2 px of the blob's 1 px along the motion."""
+    """Detection within 10 ms; median position error < 0.5 px over the first valid track's
+    life; velocity within 10 %; polarity offset within 0.2 px of the blob's 1 px.
+
+    Shape: λ1, λ2 within 20 % (the issue's tolerance) of sqrt(a² + 1/12), sqrt(b² + 1/12): the
+    events are rounded to pixels, which adds 1/12 px² per axis. Measured biases stay well
+    inside it: the REF G count (2(n+1) for n terms) shrinks λ by ~2.5 %, and the Λ⁻¹ gate's
+    tail truncation a further ~5 % on λ1 for a = 2 (8 seeds: -3 to -11 %)."""
     cfg = make_config(validation={"mode": "rule"}, association={"mahalanobis_form": form})
     ev, blob = one_blob(duration_us=250_000, seed=seed, a=a, b=b, theta=math.atan2(60, 300))
     tr = Tracker(cfg, W, H)

@@ -31,7 +31,7 @@ def _slot(tr, status, n_ev=100, t_last=1_000_000, dt_mean_s=1e-4):
 def timeout_reason(mode, status, gap_us, n_ev=100, dt_mean_s=1e-4):
     tr = Tracker(make_config(validation={"mode": mode}), W, H)
     b = _slot(tr, status, n_ev=n_ev, dt_mean_s=dt_mean_s)
-    return K._timeout_check(b.ti, b.tf, tr._prm, 0, 1_000_000 + gap_us)
+    return K._timeout_check(b.ti, b.tf, tr._pi, tr._pf, 0, 1_000_000 + gap_us)
 
 
 V, C = TrackStatus.VALID, TrackStatus.CANDIDATE
@@ -66,7 +66,7 @@ def test_out_of_frame_margin_is_one_pixel(px, py, want):
     b = tr._bank
     b.x[0] = [px, py, 0, 0, 2.0, 2.0, 0, 0, 0, 0]
     b.P[0] = np.eye(10)
-    assert K._state_check(b.x, b.P, tr._prm, 0) == want
+    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == want
 
 
 @pytest.mark.parametrize("l1,l2,want", [(10.0, 1.0, 0), (10.01, 1.0, Reason.DEGENERATE_SHAPE),
@@ -77,7 +77,7 @@ def test_lambda_ratio_limit(l1, l2, want):
     b = tr._bank
     b.x[0] = [50, 50, 0, 0, l1, l2, 0, 0, 0, 0]
     b.P[0] = np.eye(10)
-    assert K._state_check(b.x, b.P, tr._prm, 0) == want
+    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == want
 
 
 @pytest.mark.parametrize("where", ["x", "P"])
@@ -90,7 +90,7 @@ def test_non_finite_state_is_numeric(where):
         b.x[0, 7] = np.nan
     else:
         b.P[0, 1, 1] = np.inf
-    assert K._state_check(b.x, b.P, tr._prm, 0) == Reason.NUMERIC
+    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == Reason.NUMERIC
 
 
 @pytest.mark.parametrize("v,want", [(0.5, 1), (-0.5, -1), (1.5, 2), (2.5, 3), (-2.5, -3),
