@@ -224,6 +224,8 @@
 
   for (const o of Object.values(opts)) o.addEventListener("change", () => { dirty = true; lastHud = 0; });
   window.addEventListener("resize", () => { dirty = true; });
+  // for scripts and tests: the frame on screen
+  window.aemotViewer = { frame: () => frame, frames: () => frames };
   connect();
   requestAnimationFrame(loop);
 })();
