@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 from aemot_core.config import AemotConfig, load_config
@@ -20,13 +22,13 @@ def make_config(**sections) -> AemotConfig:
 def run_chunks(tracker: Tracker, events: np.ndarray, cuts=()) -> TrackUpdates:
     """Process ``events`` split at the indices ``cuts``; return the merged updates."""
     bounds = [0, *sorted(int(c) for c in cuts), events.shape[0]]
-    return TrackUpdates.concat([tracker.process(events[a:b]) for a, b in zip(bounds, bounds[1:])])
+    return TrackUpdates.concat([tracker.process(events[a:b]) for a, b in pairwise(bounds)])
 
 
 def one_blob(duration_us=200_000, seed=1, **blob_kw):
     """A single blob crossing the small sensor left to right (with a little downward drift)."""
-    kw = dict(x0=40.0, y0=70.0, vx=300.0, vy=60.0, a=2.0, b=1.5, theta=0.2, rate_hz=20_000.0,
-              t_start_us=0, t_end_us=duration_us)
+    kw = {"x0": 40.0, "y0": 70.0, "vx": 300.0, "vy": 60.0, "a": 2.0, "b": 1.5, "theta": 0.2,
+          "rate_hz": 20_000.0, "t_start_us": 0, "t_end_us": duration_us}
     kw.update(blob_kw)
     blob = Blob(**kw)
     ev, _ = scene([blob], 0.0, duration_us, W, H, seed=seed)

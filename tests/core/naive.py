@@ -48,13 +48,13 @@ def ekf_predict(x, P, dt, qdiag):
 def ekf_update(x, P, xi, sigma, past_u, reference_count=True):
     """One EKF update with H (and G when past residuals exist), Jacobians by finite differences."""
     n_g = past_u.shape[0]
-    f_h = lambda s: h_measure(s, xi, sigma)  # noqa: E731
+    f_h = lambda s: h_measure(s, xi, sigma)
     C = numeric_jacobian(f_h, x)
     h = f_h(x)
     z = np.zeros(2)
     R = np.eye(2)
     if n_g > 0:
-        f_g = lambda s: g_measure(s, past_u)  # noqa: E731
+        f_g = lambda s: g_measure(s, past_u)
         Cg = numeric_jacobian(f_g, x)
         n_t = n_g + 1 if reference_count else n_g
         C = np.vstack([C, Cg])

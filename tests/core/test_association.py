@@ -20,8 +20,8 @@ import pytest
 from aemot_core import kernel as K
 from aemot_core.events import make_events
 from aemot_core.outputs import TrackStatus
-from aemot_core.tracker import Tracker
 from aemot_core.synthetic import Blob, scene
+from aemot_core.tracker import Tracker
 from aemot_core.tracks import F_GA, F_GB, F_GC, F_GR, I_STATUS, I_TLAST
 from tests.core import naive
 from tests.core.helpers import H, W, make_config, one_blob
@@ -114,7 +114,7 @@ def test_probe_events_follow_the_configured_form(form):
     only_this = [p for p in pix if p[own] < 0.9 * THR and p[other] > 1.1 * THR]
     only_other = [p for p in pix if p[other] < 0.9 * THR and p[own] > 1.1 * THR]
     rng = np.random.default_rng(0)
-    picks = lambda ps: [ps[k] for k in rng.permutation(len(ps))[:6]]  # noqa: E731
+    picks = lambda ps: [ps[k] for k in rng.permutation(len(ps))[:6]]
     if form == "inverse":
         assert only_other and not only_this   # λ > 1: Λ⁻² gate is the larger one
     else:

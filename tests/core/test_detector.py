@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 
 from aemot_core.detector import (
-    detection_score, detector_event, make_detector_maps, principal_direction,
+    detection_score,
+    detector_event,
+    make_detector_maps,
+    principal_direction,
     sae_flow_direction,
 )
 from tests.core import naive

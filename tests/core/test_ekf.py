@@ -12,8 +12,14 @@ import numpy as np
 import pytest
 
 from aemot_core.ekf import (
-    IX_L1, IX_L2, VEL_ALIGNED_PROJECTOR, VEL_ALIGNED_REFERENCE, VEL_ISOTROPIC, canonical_shape,
-    ekf_predict, ekf_update,
+    IX_L1,
+    IX_L2,
+    VEL_ALIGNED_PROJECTOR,
+    VEL_ALIGNED_REFERENCE,
+    VEL_ISOTROPIC,
+    canonical_shape,
+    ekf_predict,
+    ekf_update,
 )
 from tests.core import naive
 
@@ -167,7 +173,7 @@ def test_update_singular_innovation_leaves_state():
     x = np.array([50.0, 50.0, 0, 0, 2.0, 2.0, 0.3, 0, 0, 0])
     P = np.eye(10)
     P[0, 0] = np.nan
-    xk, Pk, (u1sq, u2sq), _ = kernel_update(x, P, np.array([51.0, 50.0]), 1.0, np.zeros((0, 2)))
+    xk, _, (u1sq, u2sq), _ = kernel_update(x, P, np.array([51.0, 50.0]), 1.0, np.zeros((0, 2)))
     assert u1sq < 0 and u2sq < 0
     np.testing.assert_array_equal(xk, x)
 
@@ -253,7 +259,7 @@ def test_canonical_shape_describes_same_ellipse(l1, l2, th):
     """major >= minor, θ in [0, π), and Λ unchanged."""
     a, b, t = canonical_shape(l1, l2, th)
     assert a >= b and 0.0 <= t < math.pi
-    ea, eb, et = naive.canonical_shape(l1, l2, th)
+    ea, eb, _ = naive.canonical_shape(l1, l2, th)
     assert (a, b) == (ea, eb)
     R0, R1 = naive.rot(th), naive.rot(t)
     np.testing.assert_allclose(R1 @ np.diag([a, b]) @ R1.T, R0 @ np.diag([l1, l2]) @ R0.T,

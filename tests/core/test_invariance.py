@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -158,7 +160,7 @@ def patch_classifier(patches: np.ndarray) -> np.ndarray:
 def _offline(ev, chunks_cuts, D, cfg=None):
     tr = Tracker(cfg or make_config(output={"record_assignments": True}), W, H)
     bounds = [0, *chunks_cuts, ev.shape[0]]
-    chunks = [ev[a:b] for a, b in zip(bounds, bounds[1:])]
+    chunks = [ev[a:b] for a, b in pairwise(bounds)]
     parts: list[TrackUpdates] = []
     stats = run_offline(tr, chunks, classify=patch_classifier, verdict_delay_events=D,
                         on_updates=parts.append)
@@ -189,7 +191,7 @@ def test_run_offline_verdict_timing(D):
     D > 0: the last event of a window [kD, (k+1)D) (or of the stream); D = 0: the requesting
     event itself."""
     ev = busy_scene(duration_us=250_000, n_blobs=3, noise_hz=30_000.0, seed=21)
-    tr, upd, _ = _offline(ev, [], D)
+    _, upd, _ = _offline(ev, [], D)
     life = upd.lifecycle
     verdict_rows = life[np.isin(life["reason"], [Reason.CLASSIFIER_ACCEPT,
                                                  Reason.CLASSIFIER_REJECT])]
@@ -278,11 +280,11 @@ def test_cli_track_with_classifier_model_is_deterministic(event_file, tmp_path):
 def test_run_offline_assignments_per_input_event_with_drops():
     """run_offline + on_invalid='drop' + record_assignments: one assignment per input event,
     -2 on dropped rows, the same as Tracker.process."""
-    from tests.core.test_input import _dirty
     from tests.core.helpers import one_blob
+    from tests.core.test_input import _dirty
 
     clean, _ = one_blob(duration_us=100_000, seed=8)
-    dirty, is_bad, _ = _dirty(clean, np.random.default_rng(3))
+    dirty, _, _ = _dirty(clean, np.random.default_rng(3))
     cfg = make_config(output={"record_assignments": True})
     ref = Tracker(cfg, W, H, on_invalid="drop").process(dirty)
     parts: list[TrackUpdates] = []

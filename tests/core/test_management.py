@@ -156,7 +156,7 @@ def test_patch_is_bipolar_around_the_centre():
 
 def test_requests_point_at_the_requesting_event():
     """event_index is the global index of an event given to that track, at time t_us."""
-    ev, upd, tid = _single_track_run()
+    ev, upd, _ = _single_track_run()
     for r in upd.requests:
         assert upd.assignments[r["event_index"]] in (r["track_id"], -1)
         assert ev["t"][r["event_index"]] == r["t_us"]

@@ -7,8 +7,13 @@ import pytest
 
 from aemot_core.errors import InputError
 from aemot_core.outputs import (
-    CONTRACT_COLUMNS, LIFECYCLE_COLUMNS, TRACK_COLUMNS, LifecycleCsvWriter, TrackCsvWriter,
-    TrackStatus, read_tracks_csv,
+    CONTRACT_COLUMNS,
+    LIFECYCLE_COLUMNS,
+    TRACK_COLUMNS,
+    LifecycleCsvWriter,
+    TrackCsvWriter,
+    TrackStatus,
+    read_tracks_csv,
 )
 from aemot_core.tracker import Tracker
 from tests.core.helpers import H, W, make_config, one_blob

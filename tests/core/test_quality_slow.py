@@ -9,7 +9,7 @@ import pytest
 
 from aemot_core.outputs import TrackStatus
 from aemot_core.tracker import Tracker
-from tests.core.helpers import W, H, make_config, one_blob
+from tests.core.helpers import H, W, make_config, one_blob
 from tests.core.test_behaviour import _crossing, _first_valid_track
 
 pytestmark = pytest.mark.slow
