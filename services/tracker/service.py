@@ -207,6 +207,11 @@ class TrackerService:
             rt.defer(self.dispatcher.close)
         self.sub = session.declare_subscriber(keys.events_key(site, cam), self._on_sample)
         rt.defer(self.sub.undeclare)
+        # a source that dies without an end of stream: its liveliness token goes away
+        self.sources_gone: dict[str, float] = {}
+        self._src_alive = session.liveliness().declare_subscriber(
+            keys.alive_key(site, "source", "*"), self._on_source_alive)
+        rt.defer(self._src_alive.undeclare)
         # output state
         self.seq_tracks = 0
         self.seq_life = 0
@@ -239,6 +244,31 @@ class TrackerService:
         # window keeps this queue far from full; if a producer ignores credits, put() blocks
         # and zenoh back-pressure reaches it (BLOCK), nothing is dropped.
         self.inbox.put((sample.payload.to_bytes(), time.time_ns()))
+
+    def _on_source_alive(self, sample: Any) -> None:
+        import zenoh
+
+        src = keys.last_chunk(sample.key_expr)
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.sources_gone[src] = time.monotonic()
+        else:
+            self.sources_gone.pop(src, None)
+
+    def check_source_gone(self, grace_s: float = 0.5) -> None:
+        """End the current stream if its source vanished without an end of stream.
+
+        Called when the inbox is empty; ``grace_s`` lets data still in flight on the other
+        callback thread arrive first (messages of one link are ordered, callbacks are not).
+        """
+        st = self.stream
+        if st is None or st.ended is not None:
+            return
+        gone = self.sources_gone.get(st.src)
+        if gone is not None and time.monotonic() - gone >= grace_s:
+            log.warning("source %s disappeared without an end of stream (crashed?): ending the "
+                        "stream after %d events", st.src, st.events)
+            self.counters["sources_lost"] = self.counters.get("sources_lost", 0) + 1
+            self.finish_stream(None, reason="error")
 
     # --------------------------------------------------------------- waiting helpers
     def pump(self, timeout: float = 0.0) -> None:
@@ -554,10 +584,15 @@ class TrackerService:
             if boundary is not None:
                 self.close_window(boundary)
 
-    def finish_stream(self, eos: EndOfStream | None) -> None:
-        """End of the input stream: drain verdicts, publish everything, send end markers."""
+    def finish_stream(self, eos: EndOfStream | None, reason: str | None = None) -> None:
+        """End of the input stream: drain verdicts, publish everything, send end markers.
+
+        ``eos`` is the source's end of stream, or None when the stream ends otherwise (this
+        service stops, or the source vanished: ``reason="error"``).
+        """
         st = self.stream
-        reason = "eof" if eos is not None and eos.reason == "eof" else "shutdown"
+        if reason is None:
+            reason = "eof" if eos is not None and eos.reason == "eof" else "shutdown"
         if st is not None:
             st.ended = eos or EndOfStream(src=st.src, stream="events", seq=st.next_seq,
                                           count=st.events, reason="shutdown")
@@ -662,6 +697,7 @@ def main(cfg: TrackerServiceConfig, session: Any, stop: threading.Event,
                 svc.pump()
                 svc.publish()
                 svc.acker.tick()
+                svc.check_source_gone()
             else:
                 n = 0
                 while n < cfg.coalesce_messages:  # take what is already waiting, bounded
