@@ -77,7 +77,7 @@ def run(args: argparse.Namespace, scene: Path, out: Path) -> dict:
         if args.verdicts != "rule":
             cmd += ["--classifier", "tests.services.fakes:FakeClassifier"]
     t0 = time.monotonic()
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
+    r = subprocess.run(cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - t0
     if r.returncode != 0:
         raise SystemExit(f"aemot up failed ({r.returncode}):\n{r.stderr[-3000:]}")

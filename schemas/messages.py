@@ -87,7 +87,7 @@ class EventBatch(_Message):
     ev: bytes = Field(..., description="Events: " + _describe(EVENT_DTYPE) + "; t in µs, p in {-1,+1}.")
 
     @model_validator(mode="after")
-    def _check(self) -> "EventBatch":
+    def _check(self) -> EventBatch:
         _check_bin("ev", self.ev, self.n, EVENT_DTYPE.itemsize)
         if self.t1_us < self.t0_us:
             raise ValueError(f"t1_us={self.t1_us} < t0_us={self.t0_us}")
@@ -136,7 +136,7 @@ class TrackUpdate(_Message):
     samples: bytes = Field(..., description="Samples: " + _describe(SAMPLE_DTYPE) + "; status 1 = candidate, 2 = valid.")
 
     @model_validator(mode="after")
-    def _check(self) -> "TrackUpdate":
+    def _check(self) -> TrackUpdate:
         _check_bin("samples", self.samples, self.n, SAMPLE_DTYPE.itemsize)
         return self
 
@@ -162,7 +162,7 @@ class LifecycleUpdate(_Message):
     rows: bytes = Field(..., description="Lifecycle rows: " + _describe(LIFECYCLE_DTYPE) + "; kind 1 create, 2 promote, 3 delete; reason = aemot_core.outputs.Reason.")
 
     @model_validator(mode="after")
-    def _check(self) -> "LifecycleUpdate":
+    def _check(self) -> LifecycleUpdate:
         _check_bin("rows", self.rows, self.n, LIFECYCLE_DTYPE.itemsize)
         return self
 
@@ -188,7 +188,7 @@ class PatchRequest(_Message):
     patches: bytes = Field(..., description=f"Raw (not normalised) decayed intensity patches, float32 little-endian, row-major (n, {PATCH_SIZE}, {PATCH_SIZE}), row = y, column = x, centre at [14, 14].")
 
     @model_validator(mode="after")
-    def _check(self) -> "PatchRequest":
+    def _check(self) -> PatchRequest:
         _check_bin("meta", self.meta, self.n, PATCH_REQUEST_DTYPE.itemsize)
         _check_bin("patches", self.patches, self.n, PATCH_SIZE * PATCH_SIZE * PATCH_DTYPE.itemsize)
         return self
@@ -215,7 +215,7 @@ class Verdicts(_Message):
     prob: bytes = Field(..., description="Probabilities, float32 little-endian, one per patch, in [0, 1].")
 
     @model_validator(mode="after")
-    def _check(self) -> "Verdicts":
+    def _check(self) -> Verdicts:
         _check_bin("prob", self.prob, self.n, PROB_DTYPE.itemsize)
         return self
 

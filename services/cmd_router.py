@@ -7,7 +7,6 @@ Default: listen on tcp/127.0.0.1:7447, where every service connects by default; 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import click
 

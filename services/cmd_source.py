@@ -14,7 +14,7 @@ import click
 
 from aemot_core.errors import AemotError
 from services.common.logs import setup_logging
-from services.common.runtime import EXIT_CONFIG, cli_exit, run_service
+from services.common.runtime import cli_exit, run_service
 from services.common.transport import transport_options
 
 

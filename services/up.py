@@ -114,7 +114,7 @@ class Pipeline:
         for var in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE",
                     "AEMOT_ID", "ZENOH_CONFIG"):
             env.pop(var, None)
-        fh = open(self.logs / f"{name}.log", "wb")
+        fh = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - open for the child's lifetime
         proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True)
         self.children[name] = _Child(name, role, proc, fh, summary)

@@ -22,15 +22,16 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from aemot_core.errors import AemotError
 from schemas import keys
 from schemas.codec import Decoder, encode
 from schemas.messages import ServiceStatus
-from services.common.logs import format_counts, setup_logging
+from services.common.logs import format_counts
 from services.common.transport import TransportConfig, open_session
 
 log = logging.getLogger(__name__)
@@ -43,11 +44,11 @@ class CheckFailed(AemotError):
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
         return version("aemot")
-    except Exception:  # not installed (running from a source tree)
+    except PackageNotFoundError:  # not installed (running from a source tree)
         return "0+unknown"
 
 

@@ -32,6 +32,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from aemot_core.errors import ConfigError
 from aemot_core.outputs import LifecycleKind, TrackStatus
 from schemas import keys
 from schemas.codec import Decoder
@@ -152,7 +153,7 @@ class Sink:
         """Decode one message and write / account it."""
         try:
             site, camera, kind = keys.parse_camera_key(key)
-        except Exception:
+        except ConfigError:
             self.decoder.count_external("bad_key", f"unexpected key {key}", key)
             return
         expect = ("track_update", "end_of_stream") if kind == "tracks" else \

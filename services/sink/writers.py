@@ -23,7 +23,12 @@ from typing import Any
 import numpy as np
 
 from aemot_core.outputs import (
-    LIFECYCLE_DTYPE, SAMPLE_DTYPE, LifecycleCsvWriter, LifecycleKind, Reason, TrackCsvWriter,
+    LIFECYCLE_DTYPE,
+    SAMPLE_DTYPE,
+    LifecycleCsvWriter,
+    LifecycleKind,
+    Reason,
+    TrackCsvWriter,
     TrackStatus,
 )
 

@@ -70,7 +70,7 @@ class SourceConfig(BaseModel):
     lag_warn_ms: float = Field(100.0, gt=0, description="Log when the replay falls this far behind schedule.")
 
     @model_validator(mode="after")
-    def _one_input(self) -> "SourceConfig":
+    def _one_input(self) -> SourceConfig:
         if (self.input is None) == (self.live is None):
             raise ValueError("give exactly one of input (a file) or live (a camera driver)")
         keys.check_id(self.camera, "camera")

@@ -137,9 +137,9 @@ class Dispatcher:
         self._ids = itertools.count()
         self._encoding = zenoh.Encoding("application/msgpack").with_schema(
             ENCODING_SCHEMA["patch_request"])
-        self.counters: dict[str, int | float] = dict(
-            requests=0, rows=0, sent=0, answered=0, retries=0, failed=0, dropped=0,
-            worker_errors=0, workers_joined=0, workers_left=0)
+        self.counters: dict[str, int | float] = {
+            "requests": 0, "rows": 0, "sent": 0, "answered": 0, "retries": 0, "failed": 0,
+            "dropped": 0, "worker_errors": 0, "workers_joined": 0, "workers_left": 0}
         self.per_worker: dict[str, int] = {}
         self.rtts: deque[float] = deque(maxlen=10_000)
         self._alive = session.liveliness().declare_subscriber(
@@ -247,7 +247,7 @@ class Dispatcher:
                              timeout=self.request_timeout_s,
                              target=zenoh.QueryTarget.BEST_MATCHING,
                              consolidation=zenoh.ConsolidationMode.NONE)
-        except Exception as e:  # e.g. session closing
+        except Exception as e:  # noqa: BLE001 - zenoh raises ZError (and others) while closing
             log.warning("get to worker %s failed: %s", wid, e)
             events.put(("noreply", rid, attempt, wid))
 
@@ -333,11 +333,11 @@ class Dispatcher:
 
 
 def _err_text(payload: bytes) -> str:
-    from schemas.codec import decode
+    from schemas.codec import WireSchemaError, decode
 
     try:
         msg = decode(payload, "error")
-    except Exception:
+    except WireSchemaError:
         return f"worker error ({len(payload)} bytes, undecodable)"
     assert isinstance(msg, ServiceError)
     return f"worker error {msg.code}: {msg.message}"

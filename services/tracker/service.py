@@ -56,7 +56,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from aemot_core.errors import AemotError, ConfigError
-from aemot_core.outputs import LIFECYCLE_DTYPE, SAMPLE_DTYPE
 from schemas import keys
 from schemas.codec import Decoder, encode, encode_lifecycle, encode_track_update
 from schemas.messages import ENCODING_SCHEMA, EndOfStream, EventBatch
@@ -733,8 +732,7 @@ def main(cfg: TrackerServiceConfig, session: Any, stop: threading.Event,
     finally:
         pass
     out = svc.summary()
-    if cfg.exit_on_eos and out.get("events_missing") or out.get("gaps"):
-        if cfg.exit_on_eos:
-            raise CheckFailed(f"events were lost between source and tracker: "
-                              f"{out.get('events_missing')} events, {out.get('gaps')} messages")
+    if cfg.exit_on_eos and (out.get("events_missing") or out.get("gaps")):
+        raise CheckFailed(f"events were lost between source and tracker: "
+                          f"{out.get('events_missing')} events, {out.get('gaps')} messages")
     return out

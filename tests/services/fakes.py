@@ -23,7 +23,12 @@ import numpy as np
 
 from aemot_core.errors import InputError
 from aemot_core.outputs import (
-    LIFECYCLE_DTYPE, PATCH_REQUEST_DTYPE, PATCH_SIZE, SAMPLE_DTYPE, LifecycleKind, Reason,
+    LIFECYCLE_DTYPE,
+    PATCH_REQUEST_DTYPE,
+    PATCH_SIZE,
+    SAMPLE_DTYPE,
+    LifecycleKind,
+    Reason,
     TrackStatus,
 )
 

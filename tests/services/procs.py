@@ -51,7 +51,7 @@ class Cluster:
         e["PYTHONPATH"] = str(REPO) + os.pathsep + e.get("PYTHONPATH", "")
         if env:
             e.update(env)
-        fh = open(self.dir / f"{name}.log", "wb")
+        fh = open(self.dir / f"{name}.log", "wb")  # noqa: SIM115 - closed in close()
         p = subprocess.Popen(cmd, cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, env=e)
         self.procs[name] = p
         self._logs[name] = fh

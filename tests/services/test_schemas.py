@@ -12,14 +12,29 @@ from aemot_core.errors import ConfigError, SchemaError
 from aemot_core.outputs import LIFECYCLE_DTYPE, PATCH_REQUEST_DTYPE, SAMPLE_DTYPE
 from schemas import keys
 from schemas.codec import (
-    Decoder, WireSchemaError, decode, encode, encode_event_batch, encode_lifecycle,
-    encode_patch_request, encode_track_update, encode_verdicts,
+    Decoder,
+    WireSchemaError,
+    decode,
+    encode,
+    encode_event_batch,
+    encode_lifecycle,
+    encode_patch_request,
+    encode_track_update,
+    encode_verdicts,
 )
 from schemas.export import main as export_main
 from schemas.export import render
 from schemas.messages import (
-    MESSAGE_TYPES, Ack, EndOfStream, EventBatch, LifecycleUpdate, PatchRequest, ServiceError,
-    ServiceStatus, TrackUpdate, Verdicts,
+    MESSAGE_TYPES,
+    Ack,
+    EndOfStream,
+    EventBatch,
+    LifecycleUpdate,
+    PatchRequest,
+    ServiceError,
+    ServiceStatus,
+    TrackUpdate,
+    Verdicts,
 )
 from tests.services.fakes import make_events
 

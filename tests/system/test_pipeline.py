@@ -57,8 +57,8 @@ def _expected_csv(ev: np.ndarray, D: int) -> tuple[str, str]:
 def _aemot(*args: str, timeout: float = 60.0, env: dict | None = None
            ) -> subprocess.CompletedProcess[str]:
     code = "import sys; from aemot_core.cli import main; sys.argv[0] = 'aemot'; main()"
-    return subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return subprocess.run([sys.executable, "-c", code, *args], check=False, cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout, env=env)
 
 
 @pytest.mark.timeout(90)
@@ -249,7 +249,8 @@ def test_status_query_reports_health(tmp_path: Path) -> None:
         c.wait_log("w1", "ready on", 20)
         r = subprocess.run([sys.executable, "-m", "services.cmd_status", "--site", c.site,
                             "--connect", c.hub, "--listen", "tcp/127.0.0.1:0", "--json"],
-                           cwd=REPO, capture_output=True, text=True, timeout=30)
+                           check=False, cwd=REPO, capture_output=True, text=True,
+                           timeout=30)
         assert r.returncode == 0, r.stderr
         st = json.loads(r.stdout.splitlines()[0])
         assert st["role"] == "classifier" and st["id"] == "w1" and st["healthy"]
