@@ -396,7 +396,7 @@ def evaluate(scene: Any, tracks: np.ndarray, settings: EvalSettings | None = Non
         other = np.concatenate([vis[~is_lab], g[g["visible"] == 0]])
         ids, tx, ty = trk_at[k]
         gate = s.gate(lab_rows["a"])
-        r, c, _ = _match(tx, ty, lab_rows["x"], lab_rows["y"], gate)
+        r, _, _ = _match(tx, ty, lab_rows["x"], lab_rows["y"], gate)
         matched = np.zeros(ids.size, bool)
         matched[r] = True
         ignored = np.zeros(ids.size, bool)

@@ -36,8 +36,8 @@ sys.path.insert(0, str(REPO))
 
 from aemot_core.evaluate import EvalSettings, evaluate, load_tracks  # noqa: E402
 from aemot_core.outputs import TrackCsvWriter  # noqa: E402
-from aemot_core.sim import (GENERATOR_VERSION, preset_spec, read_scene, simulate,  # noqa: E402
-                            write_scene)
+from aemot_core.sim import GENERATOR_VERSION, preset_spec, simulate  # noqa: E402
+from aemot_core.sim import read_scene, write_scene  # noqa: E402
 
 log = logging.getLogger("quality")
 
@@ -111,8 +111,8 @@ def _num(v, fmt: str) -> str:
 
 def markdown(rows: list[dict], header: str) -> str:
     lines = [header, "",
-             "| scene | validation | labelled | true tracks | false tracks | precision | recall "
-             "| MOTA | IDF1 | ID sw | HOTA | latency median (ms) | tracker Me/s |",
+             ("| scene | validation | labelled | true tracks | false tracks | precision | recall "
+              "| MOTA | IDF1 | ID sw | HOTA | latency median (ms) | tracker Me/s |"),
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         p, m, h, lat = r["eval"]["paper"], r["eval"]["mot"], r["eval"]["hota"], r["eval"]["latency"]

@@ -23,7 +23,6 @@ from aemot_core.errors import AemotError, InputError
 
 def _load(input_path: str):
     """(events, labels or None, gt or None, width, height) from a scene dir or an event file."""
-    import numpy as np
 
     p = Path(input_path)
     if p.is_dir() and (p / "events.npy").is_file() and (p / "gt.csv").is_file():

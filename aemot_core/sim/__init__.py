@@ -17,8 +17,14 @@ layout, also the target format for converting real labelled recordings).
 """
 
 from aemot_core.sim.renderer import GENERATOR_VERSION, GT_DTYPE, Scene, simulate
-from aemot_core.sim.spec import (PRESETS, ExplicitObject, SceneSpec, make_spec, parse_override,
-                                 preset_spec)
+from aemot_core.sim.spec import (
+    PRESETS,
+    ExplicitObject,
+    SceneSpec,
+    make_spec,
+    parse_override,
+    preset_spec,
+)
 from aemot_core.sim.writer import read_gt_csv, read_scene, write_gt_csv, write_scene
 
 __all__ = [

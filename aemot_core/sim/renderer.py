@@ -24,8 +24,14 @@ import numpy as np
 from aemot_core.events import EVENT_DTYPE
 from aemot_core.sim import _kernels
 from aemot_core.sim.spec import SceneSpec
-from aemot_core.sim.world import (GT_STEP_US, FoliageLayer, ObjectSet, make_background,
-                                  make_foliage, make_objects)
+from aemot_core.sim.world import (
+    GT_STEP_US,
+    FoliageLayer,
+    ObjectSet,
+    make_background,
+    make_foliage,
+    make_objects,
+)
 
 log = logging.getLogger(__name__)
 

@@ -53,7 +53,7 @@ class BackgroundSpec(_Model):
     texture_scale_px: tuple[float, ...] = Field((200.0, 30.0, 2.0), description="Correlation length of each octave, px.")
 
     @model_validator(mode="after")
-    def _same_len(self) -> "BackgroundSpec":
+    def _same_len(self) -> BackgroundSpec:
         if len(self.texture_log_std) != len(self.texture_scale_px):
             raise ValueError("texture_log_std and texture_scale_px need the same length")
         return self
@@ -76,7 +76,7 @@ class ExplicitObject(_Model):
     wing_freq_hz: float = Field(200.0, gt=0)
 
     @model_validator(mode="after")
-    def _axes(self) -> "ExplicitObject":
+    def _axes(self) -> ExplicitObject:
         if self.b_px > self.a_px:
             raise ValueError(f"b_px ({self.b_px}) must be <= a_px ({self.a_px})")
         return self
@@ -131,7 +131,7 @@ class FoliageSpec(_Model):
     dt_us: int = Field(4000, ge=100, description="Foliage render step (a multiple of sensor.step_us).")
 
     @model_validator(mode="after")
-    def _modes(self) -> "FoliageSpec":
+    def _modes(self) -> FoliageSpec:
         n = {len(self.sway_amp_px), len(self.sway_freq_hz), len(self.sway_scale_px)}
         if len(n) != 1:
             raise ValueError("sway_amp_px, sway_freq_hz and sway_scale_px need the same length")
@@ -164,7 +164,7 @@ class SceneSpec(_Model):
     noise: NoiseSpec = NoiseSpec()
 
     @model_validator(mode="after")
-    def _steps(self) -> "SceneSpec":
+    def _steps(self) -> SceneSpec:
         if 1000 % self.sensor.step_us:
             raise ValueError(f"sensor.step_us ({self.sensor.step_us}) must divide 1000 "
                              "(ground truth is sampled every 1 ms)")
