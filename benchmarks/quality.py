@@ -34,10 +34,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from aemot_core.evaluate import EvalSettings, evaluate, load_tracks  # noqa: E402
-from aemot_core.outputs import TrackCsvWriter  # noqa: E402
-from aemot_core.sim import GENERATOR_VERSION, preset_spec, simulate  # noqa: E402
-from aemot_core.sim import read_scene, write_scene  # noqa: E402
+from aemot_core.evaluate import EvalSettings, evaluate, load_tracks
+from aemot_core.outputs import TrackCsvWriter
+from aemot_core.sim import GENERATOR_VERSION, preset_spec, read_scene, simulate, write_scene
 
 log = logging.getLogger("quality")
 

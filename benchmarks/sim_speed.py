@@ -23,7 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from aemot_core.sim import preset_spec, simulate  # noqa: E402
+from aemot_core.sim import preset_spec, simulate
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -88,9 +88,9 @@ def command(input_path: str, out_path: str, tracks_csv: str | None, t_ms: float 
             if len(box) != 4:
                 raise InputError(f"--crop {crop!r}: expected 4 numbers")
         t_last = int(events["t"][-1]) if len(events) else 0
-        kw = dict(labels=labels, gt=None if no_gt else gt, tracks=tracks, scale=scale,
-                  crop=box, color=color, sigma_scale=sigma_scale, show_ids=not no_ids,
-                  show_candidates=not no_candidates)
+        kw = {"labels": labels, "gt": None if no_gt else gt, "tracks": tracks, "scale": scale,
+                  "crop": box, "color": color, "sigma_scale": sigma_scale, "show_ids": not no_ids,
+                  "show_candidates": not no_candidates}
         window_us = int(round(window_ms * 1000))
         if out_path.lower().endswith(".gif"):
             t0 = 0.0 if start_ms is None else start_ms

@@ -79,8 +79,7 @@ def _ramp_bounds(b, edge_w):
     """(r_out2, r_in2) for :func:`_ellipse_alpha` of an ellipse with semi-minor axis ``b``."""
     ro = 1.0 + 0.5 * edge_w / b
     ri = 1.0 - 0.5 * edge_w / b
-    if ri < 0.0:
-        ri = 0.0
+    ri = max(ri, 0.0)
     return ro * ro, ri * ri
 
 
@@ -248,8 +247,7 @@ def _foliage_modes(t_us, famp_x, famp_y, ffreq, fgust):
     """Per-mode (amp_x * gust, amp_y * gust, sin, cos) at time ``t_us``."""
     m_modes = famp_x.shape[0]
     k = int(t_us // 1000.0)
-    if k > fgust.shape[0] - 1:
-        k = fgust.shape[0] - 1
+    k = min(k, fgust.shape[0] - 1)
     g = fgust[k]
     ax = np.empty(m_modes)
     ay = np.empty(m_modes)
@@ -390,8 +388,7 @@ def _render_steps(s_begin, s_end, prime,
             else:
                 coarse = t >= fstate[1] - 1e-6
                 wl = (t - fstate[0]) / (fstate[1] - fstate[0])
-                if wl > 1.0:
-                    wl = 1.0
+                wl = min(wl, 1.0)
         for i in range(n_obj):
             alive = oalive[i, k] and (fr == 0.0 or oalive[i, k + 1])
             nbox[i, 0] = 0

@@ -26,8 +26,8 @@ def flat_spec(objects, *, width=96, height=64, duration_s=0.2, noise=False, mism
 
 def moving_blob(luminance: float, vx: float = 400.0, **kw) -> ExplicitObject:
     """One blob crossing a 96 x 64 frame left to right along y = 32."""
-    args = dict(x_px=15.0, y_px=32.0, vx_px_per_s=vx, vy_px_per_s=0.0, a_px=4.0, b_px=2.5,
-                luminance=luminance)
+    args = {"x_px": 15.0, "y_px": 32.0, "vx_px_per_s": vx, "vy_px_per_s": 0.0, "a_px": 4.0, "b_px": 2.5,
+                "luminance": luminance}
     args.update(kw)
     return ExplicitObject(**args)
 
