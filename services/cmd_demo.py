@@ -130,6 +130,55 @@ def _synthetic_scene(out: Path, duration_s: float, seed: int, key: dict[str, Any
     return out
 
 
+def warm_up_core() -> None:
+    """Compile (and cache) the tracker's numba kernels: run a few events through the core.
+
+    The demo runs this in a child process while the simulator renders the scene, so that on a
+    fresh machine the two compilations share the cores instead of running one after the other
+    (the tracker service then loads its kernels from the cache).
+    """
+    import numpy as np
+
+    from aemot_core.config import load_config
+    from aemot_core.events import EVENT_DTYPE
+    from aemot_core.tracker import Tracker
+
+    ev = np.zeros(64, EVENT_DTYPE)
+    ev["x"] = np.arange(64) % 32 + 16
+    ev["y"] = np.arange(64) // 2 % 32 + 16
+    ev["p"] = 1
+    ev["t"] = np.arange(64) * 10
+    tr = Tracker(load_config(None), width=64, height=64)
+    upd = tr.process(ev)
+    if upd.requests.shape[0]:
+        tr.apply_verdicts(upd.requests["track_id"], np.ones(upd.requests.shape[0]))
+
+
+def _start_warm_up(logs: Path) -> subprocess.Popen[bytes] | None:
+    logs.mkdir(parents=True, exist_ok=True)
+    try:
+        with open(logs / "warm-up.log", "wb") as fh:
+            code = "from services.cmd_demo import warm_up_core; warm_up_core()"
+            return subprocess.Popen([sys.executable, "-c", code], stdout=fh,
+                                    stderr=subprocess.STDOUT, start_new_session=True)
+    except OSError as e:
+        log.warning("cannot start the kernel warm-up: %s", e)
+        return None
+
+
+def _wait_warm_up(proc: subprocess.Popen[bytes] | None, timeout: float = 150.0) -> None:
+    if proc is None:
+        return
+    try:
+        rc = proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+        return
+    if rc != 0:  # the tracker service will compile (or report) by itself
+        log.warning("the kernel warm-up exited with code %d", rc)
+
+
 # ----------------------------------------------------------------------------- 2. viewer
 
 class ViewerProcess:
@@ -283,7 +332,13 @@ def print_metrics(scene_dir: Path, tracks: Path) -> dict[str, Any] | None:
 def command(ctx: click.Context, out_dir: Path | None, preset: str, duration_s: float, seed: int,
             speed: str, workers: int, host: str, port: int, no_viewer: bool, keep_viewer: bool,
             open_browser: bool, timeout_s: float, verbose: int) -> None:
-    """Run the demo: simulate a scene, track it live with the viewer, print the metrics."""
+    """Run the demo: simulate a scene, track it live with the viewer, print the metrics.
+
+    Renders a labelled scene (aemot simulate), starts the viewer and prints its URL, runs the
+    pipeline (aemot up) over the scene in real time, writes DIR/tracks.csv, and prints the
+    scores (aemot eval). Missing pieces are reported and skipped. Takes about half a minute
+    (a minute on the first run, which compiles the kernels).
+    """
     from services.common.logs import setup_logging
 
     parent = int((ctx.obj or {}).get("verbose", 0)) if isinstance(ctx.obj, dict) else 0
@@ -306,12 +361,17 @@ def command(ctx: click.Context, out_dir: Path | None, preset: str, duration_s: f
         raise click.BadParameter(str(e), param_hint="--speed") from e
 
     _say(f"AEMOT demo in {out}")
+    warm = _start_warm_up(out / "logs")  # compiles the tracker while the scene renders
     # 1. scene ---------------------------------------------------------------------------
     _step(1, f"scene: simulator preset {preset!r}, {duration_s:g} s, seed {seed}")
     try:
         scene_dir, labelled = make_scene(out / "scene", preset, duration_s, seed)
     except Exception as e:  # a bad preset name or a simulator bug: say so and stop
+        if warm is not None:
+            warm.kill()
+            warm.wait(5)
         raise click.ClickException(f"cannot make the demo scene: {e}") from e
+    _wait_warm_up(warm)
     events = scene_dir / "events.npy"
 
     # 2./3. live pipeline with the viewer -----------------------------------------------

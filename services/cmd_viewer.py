@@ -63,7 +63,17 @@ def command(camera: str, host: str, port: int, port_fallback: bool, events: bool
             width: int | None, height: int | None, max_fps: float, window_ms: float,
             max_clients: int, url_file: Path | None, summary_json: Path | None, transport: Any,
             site: str, instance_id: str, verbose: int, log_format: str) -> None:
-    """Serve a live web view of one camera's tracks (ellipses, ids, velocities, counters)."""
+    """Serve a live web view of one camera's tracks (ellipses, ids, velocities, counters).
+
+    The page is at http://HOST:PORT/ (default http://127.0.0.1:8765/, this machine only). To
+    open it from another machine either bind every interface with --host 0.0.0.0 (no
+    authentication: trusted networks only) or keep the default and tunnel:
+
+    \b
+        ssh -L 8765:127.0.0.1:8765 <pipeline host>      # then open http://127.0.0.1:8765/
+
+    Also served: /frame.json (the current frame), /healthz, /stream (Server-Sent Events).
+    """
     from services.viewer.service import ViewerConfig, run_viewer
 
     setup_logging(verbose, log_format, "viewer", instance_id)

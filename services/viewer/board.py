@@ -13,10 +13,11 @@ any number of browsers cost one serialisation per change). Its memory is bounded
   ``history_us`` of event time and at most ``max_batches`` batches; a frame shows those of
   ``[T - window_us, T]``.
 
-``T`` is the time of the newest track sample, or, with the event preview, the older of that
-and the newest event received, so that ellipses sit on the events that produced them whichever
-stream is late at the viewer (the tracker lags the camera; the viewer's event subscriber can
-lag the tracker when the machine is busy).
+``T`` is the time of the newest track sample or, with the event preview, the end of the newest
+received event batch that starts at or before it, when that is earlier: ellipses then sit on
+the events that produced them whichever stream is late at the viewer (the tracker lags the
+camera; the viewer's latest-only event subscription lags or skips batches when the machine is
+busy).
 
 Frame layout (JSON object)::
 
@@ -271,14 +272,21 @@ class TrackBoard:
 
     # ------------------------------------------------------------------ outputs
     def display_time(self) -> int | None:
-        """``T``: the newest track time, or the newest event time if that is older."""
+        """``T``: the newest track time, moved back to where the received events end.
+
+        With the preview, ``T`` is the end of the newest event batch that starts at or
+        before the newest track sample, if that batch ends earlier (the event subscriber is
+        behind, or dropped batches under load): then the preview window always holds events
+        and the tracks are shown as they were at that time (within ``history_us``).
+        """
         T = self.t_tracks
-        if self._batches:
-            t_ev = self._batches[-1][1]
-            if T is None or self.state == "waiting":
-                return t_ev if T is None else T
-            if T - self.history_us < t_ev < T:
-                T = t_ev
+        if not self._batches:
+            return T
+        if T is None or self.state == "waiting":
+            return self._batches[-1][1] if T is None else T
+        for t0, t1, _ in reversed(self._batches):
+            if t0 <= T:
+                return T if t1 >= T or T - t1 > self.history_us else t1
         return T
 
     def _tracks_at(self, T: int | None) -> np.ndarray:

@@ -120,7 +120,7 @@ class _Subscriptions:
         self._add("tracks", 256, ("track_update", "end_of_stream"), on_tracks)
         self._add("lifecycle", 256, ("lifecycle", "end_of_stream"), on_life)
         if cfg.events:
-            self._add("events", 16, ("event_batch", "end_of_stream"), on_events)
+            self._add("events", 64, ("event_batch", "end_of_stream"), on_events)
         elif board.needs_size:
             self._start_probe()
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -101,6 +102,14 @@ class ViewerHTTPServer(ThreadingHTTPServer):
         if ":" in str(host):
             host = f"[{host}]"
         return f"http://{host}:{port}/"
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """Log a failed request (a browser going away mid-request is not an error)."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, (ConnectionError, TimeoutError)):
+            log.debug("connection from %s ended: %s", client_address, exc)
+            return
+        log.exception("viewer HTTP request from %s failed", client_address)
 
     def _enter(self) -> bool:
         with self._lock:

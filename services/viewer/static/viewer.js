@@ -96,7 +96,7 @@
     const [id, , x, y, vx, vy, l1, l2, th] = t;
     if (x === null || y === null) return;
     const cx = (x + 0.5) * k, cy = (y + 0.5) * k;
-    const minR = 2.5 * dpr;
+    const minR = 3 * dpr;
     const a = Math.max((l1 || 0) * sigma * k, minR), b = Math.max((l2 || 0) * sigma * k, minR);
     const rot = th || 0;
     ctx.beginPath();
@@ -106,6 +106,9 @@
       ctx.fillStyle = `hsla(${h}, 90%, 60%, 0.18)`;
       ctx.fill();
       ctx.setLineDash([]);
+      ctx.lineWidth = 4 * dpr;                   // dark halo: readable over the events
+      ctx.strokeStyle = "rgba(5,7,10,0.75)";
+      ctx.stroke();
       ctx.lineWidth = 2 * dpr;
       ctx.strokeStyle = `hsl(${h}, 90%, 62%)`;
       ctx.stroke();
