@@ -413,3 +413,31 @@ def test_a_crashed_source_ends_the_stream(tmp_path: Path) -> None:
         assert c.summary("snk")["summary"]["samples"] == t["samples"]
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_one_sink_for_every_camera_writes_csv_and_parquet(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    _write_events(tmp_path / "ev.npy", 20_000)
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--camera", "*", "--format",
+                "csv", "--format", "parquet", "--exit-on-eos", "2", hub=True)
+        for cam in ("cam0", "cam1"):
+            c.start(f"trk-{cam}", "tracker", "--camera", cam, "--tracker-impl", FAKE_CORE,
+                    "--no-classifier", "--exit-on-eos")
+            c.wait_log(f"trk-{cam}", "ready on", 20)
+        time.sleep(0.5)  # let the sink's wildcard subscription reach both trackers
+        for cam in ("cam0", "cam1"):
+            c.start(f"src-{cam}", "source", str(tmp_path / "ev.npy"), "--camera", cam,
+                    "--speed", "max")
+        assert c.wait_exit("snk", 40) == 0, c.log("snk")
+        for cam in ("cam0", "cam1"):
+            d = c.dir / "out" / c.site / cam
+            assert (d / "tracks.csv").read_text().count("\n") == 1 + 20_000 // 100
+            assert pq.read_table(d / "tracks-00000.parquet").num_rows == 20_000 // 100
+        streams = c.summary("snk")["summary"]["streams"]
+        assert all(s["complete"] for s in streams.values()) and len(streams) == 2
+    finally:
+        c.close()
