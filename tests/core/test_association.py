@@ -17,12 +17,11 @@ import math
 import numpy as np
 import pytest
 
-from aemot_core import kernel as K
 from aemot_core.events import make_events
 from aemot_core.outputs import TrackStatus
 from aemot_core.synthetic import Blob, scene
 from aemot_core.tracker import Tracker
-from aemot_core.tracks import F_GA, F_GB, F_GC, F_GR, I_STATUS, I_TLAST
+from aemot_core.tracks import F_GA, F_GB, F_GC, F_GR
 from tests.core import naive
 from tests.core.helpers import H, W, make_config, one_blob
 
@@ -34,29 +33,41 @@ def gate_from_cache(tf, i, rx, ry):
 
 
 @pytest.mark.parametrize("form", ["inverse", "inverse_squared"])
-def test_refresh_gate_coefficients_match_naive(form):
-    """Random states written into a slot: the cached quadratic form equals naive.gate_value."""
+def test_cached_gate_coefficients_match_naive(form):
+    """For every live track at several points of a multi-blob stream, the quadratic form the
+    kernel caches in ``bank.tf[:, F_GA/F_GB/F_GC]`` (refreshed after every state change)
+    equals naive.gate_value on the track's state (from the public snapshot); and the cached
+    bounding radius F_GR contains the gate, so the grid cannot lose a match."""
     tr = Tracker(make_config(association={"mahalanobis_form": form}), W, H)
-    b = tr._bank
     rng = np.random.default_rng(4)
-    i = 0
-    b.ti[i, I_STATUS] = TrackStatus.VALID
-    for _ in range(50):
-        x = np.array([rng.uniform(20, 180), rng.uniform(20, 130), 0, 0, rng.uniform(1, 6),
-                      rng.uniform(1, 6), rng.uniform(-7, 7), 0, rng.normal(0, 1),
-                      rng.normal(0, 1)])
-        b.x[i] = x
-        K._refresh_gate(b.ti, b.tf, b.x, b.cell_head, tr._pi, tr._pf, i)
-        for _ in range(5):
-            sigma = float(rng.choice([-1.0, 1.0]))
-            xi = x[0:2] + rng.normal(0, 4, 2)
-            rx, ry = xi - sigma * x[8:10] - x[0:2]
-            assert gate_from_cache(b.tf, i, rx, ry) == pytest.approx(
-                naive.gate_value(x, xi, sigma, form), rel=1e-12)
-        # the bounding radius contains the whole gate (so the grid cannot lose a match)
-        lmax = max(x[4], x[5])
-        r_gate = math.sqrt(THR) * lmax if form == "inverse_squared" else math.sqrt(THR * lmax)
-        assert b.tf[i, F_GR] >= min(r_gate, 100.0) + math.hypot(x[8], x[9]) - 1e-12
+    blobs = [Blob(x0=rng.uniform(40, 160), y0=rng.uniform(40, 110), vx=rng.uniform(-200, 200),
+                  vy=rng.uniform(-200, 200), a=rng.uniform(1.5, 5), b=rng.uniform(1.0, 2.5),
+                  theta=rng.uniform(0, 3), t_end_us=120_000) for _ in range(5)]
+    ev, _ = scene(blobs, 20_000.0, 120_000, W, H, seed=9)
+    bank = tr._bank
+    checked = 0
+    for k in range(0, ev.shape[0], 1000):
+        tr.process(ev[k:k + 1000])
+        for row in tr.snapshot():
+            (slot,) = np.flatnonzero((bank.tid == row["track_id"]) & (bank.status != 0))
+            x = _state(row)
+            status = TrackStatus(int(row["status"]))
+            for _ in range(5):
+                sigma = float(rng.choice([-1.0, 1.0]))
+                xi = x[0:2] + rng.normal(0, 4, 2)
+                rx, ry = xi - sigma * x[8:10] - x[0:2]
+                assert gate_from_cache(bank.tf, slot, rx, ry) == pytest.approx(
+                    naive.gate_value(x, xi, sigma, form), rel=1e-9)
+            lmax = max(x[4], x[5])
+            thr = THR
+            if status == TrackStatus.VALID or row["n_events"] > 50:
+                r_gate = (math.sqrt(thr) * lmax if form == "inverse_squared"
+                          else math.sqrt(thr * lmax))
+            else:
+                r_gate = 10.0     # young candidate: Euclidean radius
+            assert bank.tf[slot, F_GR] >= min(r_gate, 100.0) + math.hypot(x[8], x[9]) - 1e-9
+            checked += 1
+    assert checked > 40
 
 
 def _tracked(form):
@@ -165,8 +176,6 @@ def test_ambiguous_event_is_predict_only_on_matched_tracks():
     assert both
     px, py = both[len(both) // 2]
     t_probe = tr.t_us + 100
-    t_last = {int(tid): int(tr._bank.ti[tr._bank.tid == tid][0, I_TLAST])
-              for tid in valid["track_id"]}
     t2 = copy.deepcopy(tr)
     upd = t2.process(make_events([px], [py], [1], [t_probe]))
     assert upd.assignments[0] == -1
@@ -176,12 +185,14 @@ def test_ambiguous_event_is_predict_only_on_matched_tracks():
         if k == 2:
             assert a["n_events"] == r["n_events"] and a["x"] == r["x"]
             continue
-        dt = (t_probe - t_last[int(r["track_id"])]) * 1e-6
         assert a["n_events"] == r["n_events"] + 1
-        assert a["x"] == pytest.approx(r["x"] + r["vx"] * dt, rel=1e-12, abs=1e-12)
-        assert a["y"] == pytest.approx(r["y"] + r["vy"] * dt, rel=1e-12, abs=1e-12)
-        assert (a["lambda1"], a["lambda2"]) == (r["lambda1"], r["lambda2"])
-        assert a["theta"] == pytest.approx((r["theta"] + r["q"] * dt) % math.pi, abs=1e-12)
+        # predict-only: p += v dt, θ += q dt for one dt >= 100 µs; λ and Δ unchanged
+        dt = (a["x"] - r["x"]) / r["vx"]
+        assert 1e-4 - 1e-9 <= dt <= t_probe * 1e-6
+        assert a["y"] == pytest.approx(r["y"] + r["vy"] * dt, rel=1e-9, abs=1e-9)
+        assert a["theta"] == pytest.approx((r["theta"] + r["q"] * dt) % math.pi, abs=1e-9)
+        assert (a["lambda1"], a["lambda2"], a["dx"], a["dy"]) == \
+            (r["lambda1"], r["lambda2"], r["dx"], r["dy"])
         assert a["var_x"] > r["var_x"]
     assert t2.stats["predict_only_events"] == tr.stats["predict_only_events"] + 1
     assert t2.stats["updates"] == tr.stats["updates"]

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from aemot_core.config import PRESETS, AemotConfig, load_config, make_config
 from aemot_core.errors import ConfigError
-from aemot_core.tracker import Tracker, make_kparams
+from aemot_core.tracker import Tracker
 
 
 @pytest.mark.parametrize("data,where", [
@@ -151,16 +151,18 @@ def test_unknown_preset_lists_the_choices():
         load_config(preset="cars")
 
 
-def test_mode_dependent_parameters():
-    """The candidate fixed timeout is 5 ms with the classifier and 10 ms in rule mode; patches
-    are emitted only in classifier mode unless emit_patches says otherwise."""
-    prm, _ = make_kparams(AemotConfig(), 100, 100)
-    assert prm.cand_to_us == 5000.0 and prm.emit_patches and not prm.rule_mode
-    prm, _ = make_kparams(make_config({"validation": {"mode": "rule"}}), 100, 100)
-    assert prm.cand_to_us == 10_000.0 and not prm.emit_patches and prm.rule_mode
-    prm, _ = make_kparams(make_config({"validation": {"mode": "rule", "emit_patches": "always"}}),
-                          100, 100)
-    assert prm.emit_patches
+@pytest.mark.parametrize("mode,emit,expect", [("classifier", "auto", True), ("rule", "auto", False),
+                                              ("rule", "always", True),
+                                              ("classifier", "never", False)])
+def test_emit_patches_follows_mode(mode, emit, expect):
+    """Patch requests are emitted in classifier mode only, unless emit_patches says otherwise."""
+    from tests.core.helpers import one_blob
+
+    ev, _ = one_blob(duration_us=40_000, seed=1)
+    tr = Tracker(make_config({"validation": {"mode": mode, "emit_patches": emit}}), 200, 150)
+    upd = tr.process(ev)
+    assert (upd.requests.shape[0] > 0) is expect
+    assert upd.patches.shape[0] == upd.requests.shape[0]
 
 
 @pytest.mark.xfail(strict=True, reason=(

@@ -142,11 +142,23 @@ def test_grid_cell_size_does_not_change_results(assoc):
     "BUG: when one event is inside several gates (predict-only), kernel.run_events handles the "
     "matched tracks in grid-scan order, so the order of the patch requests they emit on that "
     "event (and of any lifecycle rows) depends on grid_cell_px, contradicting 'the grid never "
-    "changes results'. Sort matched_v/matched_c (by track id) before use."))
+    "changes results'. Sort the matched slots (by track id) before use."))
 def test_grid_cell_size_does_not_change_request_order():
-    """Same as above, but the request order itself must not depend on the grid."""
-    outs = _grid_runs({"nearest_clock_refresh": "global"}, cells=(16, 4))
-    np.testing.assert_array_equal(outs[0].requests, outs[1].requests)
+    """As above, but the request order itself must not depend on the grid. patch_events = 1
+    makes every touched track request on every event, so each ambiguous event emits several
+    requests and exposes the order in which the matched tracks are handled."""
+    rng = np.random.default_rng(0)
+    blobs = [Blob(x0=rng.uniform(30, 170), y0=rng.uniform(30, 120), vx=rng.uniform(-300, 300),
+                  vy=rng.uniform(-300, 300), a=rng.uniform(1.5, 8), b=rng.uniform(1.2, 4),
+                  theta=rng.uniform(0, 3), rate_hz=20_000, t_end_us=150_000) for _ in range(6)]
+    ev, _ = scene(blobs, 50_000.0, 150_000, W, H, seed=3)
+    outs = [Tracker(make_config(association={"grid_cell_px": cell},
+                                validation={"patch_events": 1}), W, H).process(ev)
+            for cell in (16, 64)]
+    a, b = outs[0].requests, outs[1].requests
+    np.testing.assert_array_equal(np.sort(a, order=["event_index", "track_id"]),
+                                  np.sort(b, order=["event_index", "track_id"]))
+    np.testing.assert_array_equal(a, b)
 
 
 def patch_classifier(patches: np.ndarray) -> np.ndarray:

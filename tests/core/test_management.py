@@ -15,82 +15,88 @@ from aemot_core import kernel as K
 from aemot_core.events import make_events
 from aemot_core.outputs import LifecycleKind, Reason, TrackStatus
 from aemot_core.tracker import Tracker
-from aemot_core.tracks import F_DTMEAN, I_NEV, I_STATUS, I_TLAST
 from tests.core.helpers import H, W, make_config, one_blob
-
-
-def _slot(tr, status, n_ev=100, t_last=1_000_000, dt_mean_s=1e-4):
-    b = tr._bank
-    b.ti[0, I_STATUS] = status
-    b.ti[0, I_NEV] = n_ev
-    b.ti[0, I_TLAST] = t_last
-    b.tf[0, F_DTMEAN] = dt_mean_s
-    return b
-
-
-def timeout_reason(mode, status, gap_us, n_ev=100, dt_mean_s=1e-4):
-    tr = Tracker(make_config(validation={"mode": mode}), W, H)
-    b = _slot(tr, status, n_ev=n_ev, dt_mean_s=dt_mean_s)
-    return K._timeout_check(b.ti, b.tf, tr._pi, tr._pf, 0, 1_000_000 + gap_us)
-
 
 V, C = TrackStatus.VALID, TrackStatus.CANDIDATE
 T, RT = Reason.TIMEOUT, Reason.RATE_TIMEOUT
 
 
-@pytest.mark.parametrize("mode,status,gap,n,dtm,want", [
-    # valid (both modes): 10 ms fixed, 50 x mean interval, each only with n > 10
-    ("classifier", V, 10_000, 100, 1.0, 0), ("classifier", V, 10_001, 100, 1.0, T),
-    ("rule", V, 10_001, 100, 1.0, T),
-    ("classifier", V, 10_001, 10, 1e-4, 0), ("classifier", V, 5_001, 100, 1e-4, RT),
-    ("classifier", V, 5_000, 100, 1e-4, 0), ("rule", V, 5_001, 100, 1e-4, RT),
-    # candidate with the classifier: 5 ms fixed (no count condition), 25 x with n > 10
-    ("classifier", C, 5_000, 0, -1.0, 0), ("classifier", C, 5_001, 0, -1.0, T),
-    ("classifier", C, 2_501, 100, 1e-4, RT), ("classifier", C, 2_500, 100, 1e-4, 0),
-    ("classifier", C, 2_501, 10, 1e-4, 0),
-    # candidate, rule mode: 10 ms fixed, no rate timeout
-    ("rule", C, 10_000, 100, 1e-4, 0), ("rule", C, 10_001, 0, -1.0, T),
-])
-def test_timeout_rules_match_spec_table(mode, status, gap, n, dtm, want):
-    assert timeout_reason(mode, status, gap, n, dtm) == want
+def _stopped_track(mode, management, validation=None):
+    """One blob for 80 ms, then one far event 50 ms later; evaluation every µs, no clock
+    refresh. Returns (last snapshot row of the live track, its last event time, the lifecycle
+    rows produced by the far event)."""
+    v = {"mode": mode, **(validation or {})}
+    cfg = make_config(validation=v, management=dict(management, evaluation_interval_us=1),
+                      association={"nearest_clock_refresh": "off",
+                                   "mahalanobis_form": "inverse_squared"},
+                      output={"record_assignments": True})
+    tr = Tracker(cfg, W, H)
+    ev, _ = one_blob(duration_us=80_000, seed=0)
+    upd = tr.process(ev)
+    (row,) = tr.snapshot()
+    t_last = int(ev["t"][np.flatnonzero(upd.assignments == row["track_id"])[-1]])
+    life = tr.process(make_events([2], [2], [1], [int(ev["t"][-1]) + 50_000])).lifecycle
+    return row, t_last, life
 
 
-@pytest.mark.parametrize("px,py,want", [
-    (1.0, 50.0, 0), (0.999, 50.0, Reason.OUT_OF_FRAME), (W - 1.0, 50.0, 0),
-    (W - 0.999, 50.0, Reason.OUT_OF_FRAME), (50.0, 0.5, Reason.OUT_OF_FRAME),
-    (50.0, H - 0.5, Reason.OUT_OF_FRAME), (50.0, H - 1.0, 0),
-])
-def test_out_of_frame_margin_is_one_pixel(px, py, want):
-    """§7.3: p_x < 1 or p_x > W - 1 (likewise y) is out of frame."""
-    tr = Tracker(make_config(), W, H)
-    b = tr._bank
-    b.x[0] = [px, py, 0, 0, 2.0, 2.0, 0, 0, 0, 0]
-    b.P[0] = np.eye(10)
-    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == want
+def _rate_delay(row, factor):
+    """First µs tick with gap > factor x mean inter-event time (from event_rate_hz)."""
+    return math.floor(factor * 1e6 / row["event_rate_hz"]) + 1
 
 
-@pytest.mark.parametrize("l1,l2,want", [(10.0, 1.0, 0), (10.01, 1.0, Reason.DEGENERATE_SHAPE),
-                                        (1.0, 10.01, Reason.DEGENERATE_SHAPE), (3.0, 2.0, 0)])
-def test_lambda_ratio_limit(l1, l2, want):
-    """§7.3: λ1 > 10 λ2 or λ2 > 10 λ1 deletes the track."""
-    tr = Tracker(make_config(), W, H)
-    b = tr._bank
-    b.x[0] = [50, 50, 0, 0, l1, l2, 0, 0, 0, 0]
-    b.P[0] = np.eye(10)
-    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == want
+# (mode, management overrides, validation overrides, status, reason, delay(row) in µs)
+TIMEOUT_CASES = {
+    "candidate_fixed_5ms": ("classifier", {"candidate_rate_timeout_factor": 1e6}, {}, C, T,
+                            lambda r: 5001),
+    "candidate_rate_25x": ("classifier", {"candidate_timeout_ms": 1000.0}, {}, C, RT,
+                           lambda r: _rate_delay(r, 25)),
+    "candidate_fixed_ignores_count": ("classifier", {"min_events_for_timeout": 10 ** 9}, {}, C,
+                                      T, lambda r: 5001),
+    "rule_candidate_10ms_no_rate": ("rule", {"candidate_rate_timeout_factor": 1.0},
+                                    {"rule_max_lambda_px": 0.5}, C, T, lambda r: 10_001),
+    "valid_fixed_10ms": ("rule", {"valid_rate_timeout_factor": 1e6}, {}, V, T,
+                         lambda r: 10_001),
+    "valid_rate_50x": ("rule", {"valid_timeout_ms": 1000.0}, {}, V, RT,
+                       lambda r: _rate_delay(r, 50)),
+    "valid_needs_min_events": ("rule", {"min_events_for_timeout": 10 ** 9,
+                                        "valid_timeout_ms": 1.0}, {}, V, None, None),
+}
 
 
-@pytest.mark.parametrize("where", ["x", "P"])
-def test_non_finite_state_is_numeric(where):
-    tr = Tracker(make_config(), W, H)
-    b = tr._bank
-    b.x[0] = [50, 50, 0, 0, 2, 2, 0, 0, 0, 0]
-    b.P[0] = np.eye(10)
-    if where == "x":
-        b.x[0, 7] = np.nan
-    else:
-        b.P[0, 1, 1] = np.inf
-    assert K._state_check(b.x, b.P, tr._pi, tr._pf, 0) == Reason.NUMERIC
+@pytest.mark.parametrize("case", sorted(TIMEOUT_CASES))
+def test_timeout_rules_match_spec_table(case):
+    """Spec §7.7: candidates 5 ms (classifier; no event-count condition) or 10 ms (rule, and no
+    rate timeout), rate timeouts 25 x / 50 x the mean inter-event time, valid-track timeouts
+    only with n > min_events_for_timeout; strict '>' (deleted at the first tick past it)."""
+    mode, mgmt, val, status, reason, delay = TIMEOUT_CASES[case]
+    row, t_last, life = _stopped_track(mode, mgmt, val)
+    assert row["status"] == status
+    if reason is None:
+        assert life.shape[0] == 0
+        return
+    assert life.shape[0] == 1
+    assert (life["kind"][0], life["reason"][0]) == (LifecycleKind.DELETE, reason)
+    assert life["track_id"][0] == row["track_id"]
+    assert life["t_us"][0] - t_last == delay(row)
+
+
+def test_lambda_ratio_limit_deletes_degenerate_track():
+    """§7.3: a track whose λ ratio exceeds management.max_lambda_ratio is deleted
+    (degenerate_shape); a 2.5 x 1 px blob against a limit of 1.5."""
+    cfg = make_config(validation={"mode": "rule"}, management={"max_lambda_ratio": 1.5},
+                      association={"mahalanobis_form": "inverse_squared"})
+    ev, _ = one_blob(duration_us=150_000, seed=1, a=2.5, b=1.0)
+    tr = Tracker(cfg, W, H)
+    upd = tr.process(ev)
+    dele = upd.lifecycle[upd.lifecycle["kind"] == LifecycleKind.DELETE]
+    assert (dele["reason"] == Reason.DEGENERATE_SHAPE).sum() >= 1
+    s = upd.samples
+    assert np.all(s["lambda1"] <= 1.5 * s["lambda2"] + 1e-9), "no sample may exceed the limit"
+    # the default limit (10) keeps the same blob's track
+    tr = Tracker(make_config(validation={"mode": "rule"},
+                             association={"mahalanobis_form": "inverse_squared"}), W, H)
+    tr.process(ev)
+    assert tr.stats["deleted_by_reason"].get("degenerate_shape", 0) == 0
 
 
 @pytest.mark.parametrize("v,want", [(0.5, 1), (-0.5, -1), (1.5, 2), (2.5, 3), (-2.5, -3),

@@ -58,7 +58,7 @@ def test_track_bank_respects_max_tracks(long_stream, max_tracks):
     cfg = make_config(detector={"max_tracks": max_tracks}, validation={"mode": "rule"},
                       association={"nearest_clock_refresh": "off"})
     tr = Tracker(cfg, W, H)
-    assert tr._bank.ti.shape[0] == max_tracks and tr._bank.x.shape == (max_tracks, 10)
+    assert tr._bank.status.shape[0] == max_tracks
     worst = 0
     for k in range(0, long_stream.shape[0], 20_000):
         upd = tr.process(long_stream[k:k + 20_000])
