@@ -1,7 +1,7 @@
 """Track management (spec §7), patches (§8.1), detector cadence and output semantics.
 
-Termination predicates are checked directly on the kernel helpers against the spec §7.7
-table; the rest through the public tracker.
+Termination rules are checked through the public tracker against the spec §7.7 table, with
+evaluation every µs so that the exact deletion tick is known.
 """
 
 from __future__ import annotations
