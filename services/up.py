@@ -124,6 +124,10 @@ class Pipeline:
         """Start tracker, sink, workers and source, in that order."""
         cfg = self.cfg
         classify = not cfg.no_classifier and cfg.workers > 0
+        if not cfg.no_classifier and cfg.workers == 0:
+            log.warning("--workers 0 without --no-classifier: the tracker requests verdicts "
+                        "that never come (candidates are never promoted); use --no-classifier "
+                        "for the without-classifier rule")
         targs = ["--camera", cfg.camera, "--preset", cfg.preset, "--exit-on-eos",
                  "--wait-subscribers", "1", "--verdict-mode", cfg.verdict_mode,
                  "--verdict-delay", str(cfg.verdict_delay_events),

@@ -292,7 +292,8 @@ def run_service(
     elapsed = time.monotonic() - t0
     why = f" on {stop.signal_name}" if stop.signal_name else ""
     log.info("%s %s stopped%s after %.1f s (exit %d): %s", role, instance_id, why, elapsed,
-             code, format_counts(summary))
+             code, format_counts(summary),
+             extra={"event": "shutdown", "exit_code": code, "elapsed_s": round(elapsed, 3)})
     if summary_json is not None:
         try:
             payload = {"role": role, "id": instance_id, "exit_code": code,

@@ -315,6 +315,9 @@ def main(cfg: SinkConfig, session: Any, stop: threading.Event, rt: ServiceRuntim
                 last_summary = now
             if inbox.empty():
                 sink.tick()
+                gaps = sum(st.gaps for st in sink.streams.values())
+                rt.healthy = gaps == 0
+                rt.detail = f"{gaps} track messages missing" if gaps else ""
             if cfg.exit_on_eos and sink.ended >= cfg.exit_on_eos and inbox.empty():
                 log.info("%d stream(s) ended: exiting", sink.ended)
                 break

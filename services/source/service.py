@@ -256,6 +256,8 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
                         log.warning("replay is %.0f ms behind schedule (consumers slower than "
                                     "%gx real time?)", lag_ms, cfg.speed)
                 c["lag_max_ms"] = max(c["lag_max_ms"], lag_ms)
+                rt.healthy = lag_ms <= cfg.lag_warn_ms
+                rt.detail = "" if rt.healthy else f"{lag_ms:.0f} ms behind real time"
             n = int(batch.shape[0])
             if seq == 0:
                 t_start = time.monotonic()  # rate from the first publish (not file opening)

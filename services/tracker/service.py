@@ -656,6 +656,19 @@ class TrackerService:
                         self.gate_tracks.consumers(), self.gate_life.consumers())
         return ok
 
+    def update_health(self) -> None:
+        """Set the status queryable's ``healthy``/``detail`` from the current state."""
+        problems = []
+        if self._degraded:
+            problems.append("no classifier worker alive: verdicts are queued")
+        if self.counters.get("gaps") or self.counters.get("events_missing"):
+            problems.append(f"events lost upstream: {self.counters.get('gaps')} messages")
+        if self.dispatcher is not None and self.dispatcher.pending_rows > \
+                self.cfg.max_pending_rows // 2:
+            problems.append(f"{self.dispatcher.pending_rows} patches waiting for workers")
+        self.rt.healthy = not problems
+        self.rt.detail = "; ".join(problems)
+
     def summary(self) -> dict[str, Any]:
         """Counters for the shutdown line / status."""
         out = dict(self.counters)
@@ -709,6 +722,7 @@ def main(cfg: TrackerServiceConfig, session: Any, stop: threading.Event,
                 svc.pump()
             if time.monotonic() - last_status > 1.0:
                 last_status = time.monotonic()
+                svc.update_health()
                 if svc.dispatcher is not None:
                     for k, v in svc.dispatcher.snapshot().items():
                         if isinstance(v, (int, float)):
