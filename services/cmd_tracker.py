@@ -52,6 +52,9 @@ from services.common.transport import transport_options
               help="Requests in flight per worker.")
 @click.option("--publish-period-ms", default=10.0, show_default=True, type=click.FloatRange(0),
               help="Track-update publish period (0 = after every event batch).")
+@click.option("--tracks-window", type=click.IntRange(1), default=None,
+              help="Wait when a track sink is this many messages behind (default: sinks never "
+                   "slow the tracker).")
 @click.option("--wait-workers", default=0, show_default=True, type=click.IntRange(0),
               help="Wait for this many classifier workers before tracking.")
 @click.option("--wait-subscribers", default=0, show_default=True, type=click.IntRange(0),
@@ -75,6 +78,7 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
             sample_us: int | None,
             verdict_mode: str, verdict_delay_events: int, verdict_timeout: float,
             request_timeout: float, max_in_flight: int, publish_period_ms: float,
+            tracks_window: int | None,
             wait_workers: int, wait_subscribers: int, wait_timeout: float,
             drain_timeout: float, exit_on_eos: bool, width: int | None, height: int | None,
             tracker_impl: str, summary_json: Path | None, transport: Any, site: str,
@@ -92,7 +96,8 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
             width=width, height=height, verdict_mode=verdict_mode,
             verdict_delay_events=verdict_delay_events, verdict_timeout_s=verdict_timeout,
             request_timeout_s=request_timeout, max_in_flight=max_in_flight,
-            publish_period_ms=publish_period_ms, wait_workers=wait_workers,
+            publish_period_ms=publish_period_ms, tracks_window=tracks_window,
+            wait_workers=wait_workers,
             wait_subscribers=wait_subscribers, wait_timeout_s=wait_timeout,
             drain_timeout_s=drain_timeout, exit_on_eos=exit_on_eos)
     except (AemotError, ValueError) as e:

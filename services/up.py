@@ -128,8 +128,10 @@ class Pipeline:
             log.warning("--workers 0 without --no-classifier: the tracker requests verdicts "
                         "that never come (candidates are never promoted); use --no-classifier "
                         "for the without-classifier rule")
+        # the sink is this run's product: let it hold the tracker back (bounded memory)
         targs = ["--camera", cfg.camera, "--preset", cfg.preset, "--exit-on-eos",
-                 "--wait-subscribers", "1", "--verdict-mode", cfg.verdict_mode,
+                 "--wait-subscribers", "1", "--tracks-window", "256",
+                 "--verdict-mode", cfg.verdict_mode,
                  "--verdict-delay", str(cfg.verdict_delay_events),
                  "--publish-period-ms", str(cfg.publish_period_ms)]
         if cfg.tracker_config is not None:

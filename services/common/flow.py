@@ -161,6 +161,16 @@ class CreditGate:
                 self._cond.wait(0.05)
         return time.monotonic() - t0
 
+    def has_credit(self, seq: int, need_consumer: bool = False) -> bool:
+        """Non-blocking :meth:`wait_credit`: may message ``seq`` be sent now?"""
+        if self.window is None:
+            return True
+        with self._cond:
+            self._prune(time.monotonic())
+            if not self._consumers:
+                return not need_consumer
+            return seq <= min(c.seq for c in self._consumers.values()) + self.window
+
     def sent(self, seq: int) -> None:
         """Record that ``seq`` was published."""
         with self._cond:

@@ -95,6 +95,7 @@ class TrackerServiceConfig(BaseModel):
     max_pending_rows: int = Field(200_000, ge=1, description="Queued patch rows beyond which the oldest requests are dropped.")
     request_rows: int = Field(64, ge=1, description="Most patches per request.")
     publish_period_ms: float = Field(10.0, ge=0, description="Track-update period (0 = after every batch).")
+    tracks_window: int | None = Field(None, ge=1, description="Credit window toward the track sinks: wait when a sink is this many messages behind (None = sinks never slow the tracker).")
     wait_workers: int = Field(0, ge=0, description="Before processing, wait for this many live workers.")
     wait_subscribers: int = Field(0, ge=0, description="Before processing, wait for this many track consumers (sinks) to announce themselves.")
     wait_timeout_s: float = Field(30.0, gt=0, description="Longest wait for workers/subscribers.")
@@ -191,7 +192,8 @@ class TrackerService:
             priority=zenoh.Priority.INTERACTIVE_HIGH)
         rt.defer(self.pub_tracks.undeclare)
         rt.defer(self.pub_life.undeclare)
-        self.gate_tracks = CreditGate(session, site, cam, "tracks", rt.instance_id, None)
+        self.gate_tracks = CreditGate(session, site, cam, "tracks", rt.instance_id,
+                                      cfg.tracks_window)
         self.gate_life = CreditGate(session, site, cam, "lifecycle", rt.instance_id, None)
         rt.defer(self.gate_tracks.close)
         rt.defer(self.gate_life.close)
@@ -348,6 +350,17 @@ class TrackerService:
                                        self.cfg.request_rows)
             self.dispatcher.pump()
 
+    def _wait_sink_credit(self) -> None:
+        """With ``tracks_window``: wait (heartbeating upstream) until the sinks caught up."""
+        if self.cfg.tracks_window is None or self.gate_tracks.has_credit(self.seq_tracks):
+            return
+        t0 = time.monotonic()
+        while not self.gate_tracks.has_credit(self.seq_tracks) and not self.stop.is_set():
+            self.acker.tick()
+            self.pump(0.005)
+        self.counters["sink_wait_s"] = self.counters.get("sink_wait_s", 0.0) + \
+            time.monotonic() - t0
+
     def _publish_lifecycle(self, rows: np.ndarray) -> None:
         t = self.tracker.t_us if self.tracker is not None and self.tracker.t_us is not None else 0
         self.pub_life.put(encode_lifecycle(self.rt.instance_id, self.seq_life, t, rows,
@@ -374,10 +387,12 @@ class TrackerService:
         stamp = self._stamp_pending
         for s in range(0, samples.shape[0], MAX_ROWS_PER_MESSAGE):
             part = samples[s:s + MAX_ROWS_PER_MESSAGE]
+            self._wait_sink_credit()
             self.pub_tracks.put(encode_track_update(
                 self.rt.instance_id, self.seq_tracks, t_us, done, part,
                 int(st.get("live_valid", 0)), int(st.get("live_candidates", 0)),
                 time.time_ns(), stamp))
+            self.gate_tracks.sent(self.seq_tracks)
             self.seq_tracks += 1
             self.rows_tracks += part.shape[0]
         if stamp:
