@@ -190,3 +190,19 @@ def make_events(n: int, t0: int = 1_000_000, dt_us: int = 1) -> np.ndarray:
     ev["p"] = np.where(i % 2, 1, -1)
     ev["t"] = t0 + i * dt_us
     return ev
+
+
+class FakeCamera:
+    """A 'live camera' for the source's plug-in point: ``chunks`` chunks of ``size`` events."""
+
+    live = True
+
+    def __init__(self, chunks: str = "5", size: str = "1000", period_ms: str = "5") -> None:
+        self.width = 64
+        self.height = 64
+        self.chunks, self.size, self.period_s = int(chunks), int(size), float(period_ms) / 1e3
+
+    def __iter__(self):
+        for k in range(self.chunks):
+            time.sleep(self.period_s)
+            yield make_events(self.size, t0=1_000_000 + k * self.size)

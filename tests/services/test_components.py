@@ -149,3 +149,15 @@ def test_parquet_writer_rotates_and_closes(tmp_path) -> None:
     lt = pq.read_table(lw.files[0])
     assert lt.column("event").to_pylist() == ["create", "delete"]
     assert lt.column("reason").to_pylist() == ["detected", "timeout"]
+
+
+def test_live_camera_plug_in() -> None:
+    from services.source.streams import load_live
+
+    cam = load_live("tests.services.fakes:FakeCamera,chunks=3,size=10,period_ms=0")
+    assert cam.live and (cam.width, cam.height) == (64, 64)
+    assert [c.shape[0] for c in cam] == [10, 10, 10]
+    for bad in ("nomodule_xyz:factory", "tests.services.fakes:Nope", "not-installed-camera",
+                "tests.services.fakes:FakeCamera,novalue"):
+        with pytest.raises(ConfigError):
+            load_live(bad)

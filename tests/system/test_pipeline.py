@@ -441,3 +441,20 @@ def test_one_sink_for_every_camera_writes_csv_and_parquet(tmp_path: Path) -> Non
         assert all(s["complete"] for s in streams.values()) and len(streams) == 2
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_live_camera_through_the_pipeline(tmp_path: Path) -> None:
+    c = Cluster(tmp_path / "run")
+    try:
+        c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--no-classifier",
+                "--exit-on-eos", "--wait-subscribers", "1", hub=True)
+        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
+        c.start("src", "source", "--live", "tests.services.fakes:FakeCamera,chunks=40,size=2500")
+        assert c.wait_exit("src", 30) == 0, c.log("src")
+        assert c.wait_exit("trk", 20) == 0, c.log("trk")
+        assert c.wait_exit("snk", 20) == 0
+        assert c.summary("trk")["summary"]["events"] == 100_000
+        assert c.summary("snk")["summary"]["samples"] == 1000
+    finally:
+        c.close()
