@@ -366,12 +366,17 @@ def command(ctx: click.Context, out_dir: Path | None, preset: str, duration_s: f
     _step(1, f"scene: simulator preset {preset!r}, {duration_s:g} s, seed {seed}")
     try:
         scene_dir, labelled = make_scene(out / "scene", preset, duration_s, seed)
-    except Exception as e:  # a bad preset name or a simulator bug: say so and stop
-        if warm is not None:
+        _wait_warm_up(warm)
+    except BaseException as e:  # a bad preset, a simulator bug, or Ctrl-C: stop here
+        if warm is not None and warm.poll() is None:
             warm.kill()
             warm.wait(5)
+        if isinstance(e, KeyboardInterrupt):
+            _say("\ninterrupted", err=True)
+            ctx.exit(130)
+        if not isinstance(e, Exception):
+            raise
         raise click.ClickException(f"cannot make the demo scene: {e}") from e
-    _wait_warm_up(warm)
     events = scene_dir / "events.npy"
 
     # 2./3. live pipeline with the viewer -----------------------------------------------

@@ -161,12 +161,21 @@ class TrackBoard:
         self._last_msg = time.monotonic()
         self.cond.notify_all()
 
-    def _maybe_new_stream(self, src: str, seq: int) -> None:
-        if src != self.tracker or self.state == "ended" or seq < self._last_seq:
-            if self.tracker or self.state != "waiting":
-                self.streams += 1
+    def _follow(self, src: str, seq: int | None = None) -> None:
+        """Start a new stream on a new tracker instance, after an end, or on a restart.
+
+        Lifecycle rows usually arrive before the first track update of a stream (they are
+        published at once, samples are batched), so either kind may open it.
+        """
+        # caller holds the lock
+        if not self.tracker:
+            self.tracker = src  # the first stream: nothing to reset
+        elif (src != self.tracker or self.state == "ended"
+              or (seq is not None and seq < self._last_seq)):
+            self.streams += 1
             self._reset_stream(src)
-        self._last_seq = seq
+        if seq is not None:
+            self._last_seq = seq
 
     def _prune(self) -> None:
         if self.t_tracks is None:
@@ -186,7 +195,7 @@ class TrackBoard:
         now = time.monotonic()
         with self.cond:
             self.messages += 1
-            self._maybe_new_stream(msg.src, msg.seq)
+            self._follow(msg.src, msg.seq)
             self.state = "live"
             self.updates += 1
             self.events_processed = max(self.events_processed, int(msg.events_processed))
@@ -211,8 +220,7 @@ class TrackBoard:
         rec = msg.records()
         with self.cond:
             self.messages += 1
-            if msg.src != self.tracker and self.tracker:
-                return  # another tracker instance: ignored until its tracks arrive
+            self._follow(msg.src)
             for kind, tid, t in zip(rec["kind"].tolist(), rec["track_id"].tolist(),
                                     rec["t_us"].tolist()):
                 if kind == LifecycleKind.CREATE:

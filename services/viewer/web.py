@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import socket
 import sys
 import threading
 import time
@@ -93,6 +94,8 @@ class ViewerHTTPServer(ThreadingHTTPServer):
         self.streams_served = 0
         self.frames_sent = 0
         self._lock = threading.Lock()
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
         super().__init__(address, _Handler)
 
     @property

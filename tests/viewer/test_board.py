@@ -71,6 +71,15 @@ def test_lifecycle_delete_removes_a_track_at_once() -> None:
     assert (f["counters"]["deleted"], f["counters"]["promoted"]) == (1, 1)
 
 
+def test_lifecycle_before_the_first_track_update_is_counted() -> None:
+    b = TrackBoard("s", "c")
+    rows = np.zeros(1, LIFECYCLE_DTYPE)
+    rows[0] = (900, 1, LifecycleKind.CREATE, Reason.DETECTED, 10, 10, 1)
+    b.on_lifecycle(decode(encode_lifecycle("trk", 0, 900, rows, time.time_ns(), 0)))
+    b.on_tracks(_update(_samples(1000, [(1, 1, 10, 10)]), 0))
+    assert b.frame()["counters"]["created"] == 1
+
+
 def test_end_of_stream_keeps_the_last_picture_and_a_new_stream_resets() -> None:
     b = TrackBoard("s", "c")
     b.on_tracks(_update(_samples(1000, [(1, 2, 10, 10)]), 0))

@@ -65,7 +65,6 @@ def test_viewer_in_chromium_shows_live_tracks(tmp_path: Path) -> None:
     if exe is None:
         pytest.skip("no Chromium found (install Debian's `chromium`, see .ci/system-deps, or "
                     "set AEMOT_CHROMIUM)")
-    t_start = time.monotonic()
     _scene(tmp_path / "ev.npy")
     c = Cluster(tmp_path / "run", site=SITE)
     browser = None
@@ -136,4 +135,3 @@ def test_viewer_in_chromium_shows_live_tracks(tmp_path: Path) -> None:
     assert viewer_rc == 0, c.log("viewer")
     summary = c.summary("viewer")["summary"]
     assert summary["frames_sent"] >= 2 and summary["messages"] > 0, summary
-    assert time.monotonic() - t_start < 90

@@ -19,7 +19,7 @@ def _aemot(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
     code = "import sys; from aemot_core.cli import main; sys.argv[0] = 'aemot'; main()"
     env = {k: v for k, v in os.environ.items() if not k.startswith("AEMOT_")}
     return subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, env=env)
+                          text=True, timeout=timeout, env=env, check=False)
 
 
 @pytest.mark.timeout(180)
@@ -67,7 +67,7 @@ def test_viewer_refuses_a_busy_port_clearly() -> None:
         r = subprocess.run(
             [sys.executable, "-m", "services.cmd_viewer", "--port", str(port), "--connect",
              f"tcp/127.0.0.1:{free_port()}", "--listen", "tcp/127.0.0.1:0"],
-            cwd=REPO, capture_output=True, text=True, timeout=60)
+            cwd=REPO, capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2, r.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in r.stderr and "--port 0" in r.stderr
 
