@@ -104,9 +104,11 @@ class AssociationConfig(_Model):
     euclidean_alpha_per_s: float = Field(1.4, ge=0, description="gate='euclidean': radius forgetting rate (REF alpha_dist).")
     pregate_px: float = Field(100.0, gt=0, description="Events farther than this from a track are never associated to it.")
     nearest_clock_refresh: Literal["off", "local", "global"] = Field(
-        "global",
+        "off",
         description="REF refreshes the nearest track's clock on every event (global, no distance limit); "
-        "'local' only among tracks within grid_cell_px neighbourhood; 'off' = PAPER.")
+        "'local' only among tracks within the grid neighbourhood; 'off' = PAPER. Default 'off': "
+        "on the simulated swarm (rule mode) precision 0.62 vs 0.49 (global), 4x faster, and "
+        "unbiased velocities (the refresh shortens the EKF dt).")
     grid_cell_px: int = Field(16, ge=4, le=256, description="Spatial-grid cell for association (does not change results).")
     max_matches: int = Field(32, ge=2, le=1024, description="Most tracks one event can be associated to.")
 
@@ -140,6 +142,14 @@ class ValidationConfig(_Model):
     rule_max_lambda_px: float = Field(3.0, gt=0)
     rule_min_speed_px_per_s: float = Field(0.0, ge=0)
     rule_min_events: int = Field(0, ge=0)
+    rule_promotion: Literal["immediate", "buffered"] = Field(
+        "buffered",
+        description="rule mode: promote as soon as the rule holds (REF), or use the rule as a "
+        "verdict source (one verdict every rule_verdict_events events into the same FIFO as the "
+        "classifier's: promote on buffer_size positives, delete per candidate_reject). "
+        "Default 'buffered': on the simulated swarm (benchmarks/sweep.py) it lifts precision "
+        "from 0.62 to 0.99 at recall 0.73 (immediate: 0.86).")
+    rule_verdict_events: int = Field(20, ge=1, description="Events between two rule verdicts ('buffered').")
     emit_patches: Literal["auto", "always", "never"] = Field("auto", description="auto: only in classifier mode.")
 
 
@@ -202,7 +212,7 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
         loc = ".".join(str(p) for p in e["loc"]) or "<root>"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
-            msg = "unknown key (check the spelling; `aemot config --show` lists every key)"
+            msg = "unknown key (check the spelling; `aemot config --explain` lists every key)"
         lines.append(f"  {loc}: {msg} (got {e.get('input')!r})")
     return "\n".join(lines)
 

@@ -44,25 +44,30 @@ _jitcache.check()
 IX_X, IX_Y, IX_VX, IX_VY, IX_L1, IX_L2, IX_TH, IX_Q, IX_DX, IX_DY = range(10)
 N_STATE = 10
 
+# layout of a track row (float64): state, covariance, scratch
+OX = 0
+OP = 10          # covariance, row-major 10 x 10
+OWK = 110        # scratch: P Cᵀ (30), K (30), diagnostics (3)
+ROW_LEN = 173
+
 VEL_ISOTROPIC = 0
 VEL_ALIGNED_REFERENCE = 1
 VEL_ALIGNED_PROJECTOR = 2
 
 
 @njit(cache=True)
-def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
-    """Propagate one track's state and covariance by ``dt_s`` seconds, in place.
+def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio):
+    """Propagate one track row (state ``[0:10]``, covariance ``[OP:OP+100]``) by ``dt_s``, in place.
 
     Parameters
     ----------
-    x : float64 (10,)
-        State, updated in place (constant velocity for p, constant rate for θ).
-    P : float64 (10, 10)
-        Covariance, updated in place: ``P <- F P Fᵀ + Q dt``.
+    tf, i : float64 (N, >= ROW_LEN), int
+        Row ``i`` of ``tf`` holds the state and covariance, updated in place:
+        ``x <- F x``, ``P <- F P Fᵀ + Q dt``.
     dt_s : float
         Time step (s); negative values are treated as 0.
-    qdiag : float64 (10,)
-        Process-noise densities (unit²/s) of every state.
+    qdiag, qoff : float64 array, int
+        Process-noise densities (unit²/s) of the 10 states at ``qdiag[qoff:qoff+10]``.
     vel_mode : int
         ``VEL_ISOTROPIC`` keeps ``qdiag[2:4]``; the aligned modes replace the velocity block by
         ``q_v [r N + (1 - r)(I - N)]`` with ``N = v vᵀ / |v|`` (reference quirk) or
@@ -71,24 +76,24 @@ def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
     if dt_s < 0.0:
         dt_s = 0.0
     # x <- F x
-    x[IX_X] += dt_s * x[IX_VX]
-    x[IX_Y] += dt_s * x[IX_VY]
-    x[IX_TH] += dt_s * x[IX_Q]
+    tf[i, IX_X] += dt_s * tf[i, IX_VX]
+    tf[i, IX_Y] += dt_s * tf[i, IX_VY]
+    tf[i, IX_TH] += dt_s * tf[i, IX_Q]
     if dt_s > 0.0:
         # P <- F P Fᵀ with F = I + dt (e_0 e_2ᵀ + e_1 e_3ᵀ + e_6 e_7ᵀ): rows, then columns.
         for j in range(N_STATE):
-            P[IX_X, j] += dt_s * P[IX_VX, j]
-            P[IX_Y, j] += dt_s * P[IX_VY, j]
-            P[IX_TH, j] += dt_s * P[IX_Q, j]
-        for i in range(N_STATE):
-            P[i, IX_X] += dt_s * P[i, IX_VX]
-            P[i, IX_Y] += dt_s * P[i, IX_VY]
-            P[i, IX_TH] += dt_s * P[i, IX_Q]
-        for i in range(N_STATE):
-            P[i, i] += qdiag[i] * dt_s
+            tf[i, OP + 10 * (IX_X) + (j)] += dt_s * tf[i, OP + 10 * (IX_VX) + (j)]
+            tf[i, OP + 10 * (IX_Y) + (j)] += dt_s * tf[i, OP + 10 * (IX_VY) + (j)]
+            tf[i, OP + 10 * (IX_TH) + (j)] += dt_s * tf[i, OP + 10 * (IX_Q) + (j)]
+        for jj in range(N_STATE):
+            tf[i, OP + 10 * jj + IX_X] += dt_s * tf[i, OP + 10 * jj + IX_VX]
+            tf[i, OP + 10 * jj + IX_Y] += dt_s * tf[i, OP + 10 * jj + IX_VY]
+            tf[i, OP + 10 * jj + IX_TH] += dt_s * tf[i, OP + 10 * jj + IX_Q]
+        for jj in range(N_STATE):
+            tf[i, OP + 10 * (jj) + (jj)] += qdiag[qoff + jj] * dt_s
         if vel_mode != VEL_ISOTROPIC:
-            vx = x[IX_VX]
-            vy = x[IX_VY]
+            vx = tf[i, IX_VX]
+            vy = tf[i, IX_VY]
             sp2 = vx * vx + vy * vy
             if sp2 > 1e-12:
                 if vel_mode == VEL_ALIGNED_REFERENCE:
@@ -103,22 +108,26 @@ def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
                 qxy = q_vel_aligned * (r * nxy - (1.0 - r) * nxy)
                 qyy = q_vel_aligned * (r * nyy + (1.0 - r) * (1.0 - nyy))
                 # replace the isotropic velocity block just added
-                P[IX_VX, IX_VX] += (qxx - qdiag[IX_VX]) * dt_s
-                P[IX_VY, IX_VY] += (qyy - qdiag[IX_VY]) * dt_s
-                P[IX_VX, IX_VY] += qxy * dt_s
-                P[IX_VY, IX_VX] += qxy * dt_s
+                tf[i, OP + 10 * (IX_VX) + (IX_VX)] += (qxx - qdiag[qoff + IX_VX]) * dt_s
+                tf[i, OP + 10 * (IX_VY) + (IX_VY)] += (qyy - qdiag[qoff + IX_VY]) * dt_s
+                tf[i, OP + 10 * (IX_VX) + (IX_VY)] += qxy * dt_s
+                tf[i, OP + 10 * (IX_VY) + (IX_VX)] += qxy * dt_s
     return dt_s
 
 
 @njit(cache=True)
-def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
-               lam_min, lam_max, work):
-    """Fuse one event into one track (H and G pseudo-measurements), in place.
+def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
+               lam_min, lam_max):
+    """Fuse one event into one track row (H and G pseudo-measurements), in place.
+
+    ``row`` holds the state at ``[0:10]``, the covariance at ``[OP:OP+100]`` and scratch at
+    ``[OWK:OWK+63]``; on return ``tf[i, OWK+60:OWK+63]`` = ``[u1, u2, HᵀH]`` (body-frame
+    residual at the predicted state, px, and the squared norm of H).
 
     Parameters
     ----------
-    x, P : float64 (10,), (10, 10)
-        Predicted state and covariance; updated in place.
+    tf, i : float64 (N, >= ROW_LEN), int
+        Row ``i`` holds the predicted state and covariance, updated in place.
     ex_evt, ey_evt : float
         Event position ξ (px).
     sigma : float
@@ -134,10 +143,6 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         Joseph-form covariance update instead of ``P - K S Kᵀ``.
     lam_min, lam_max : float
         Bounds applied to λ1, λ2 after the update (px).
-    work : float64 (3, 10, 3)
-        Scratch (no allocation per event). On return ``work[2, 0, :]`` holds
-        ``[u1, u2, HᵀH]``: the body-frame residual at the predicted state (px) and the
-        squared norm of H (the gate's quadratic form e'Λ⁻²e).
 
     Returns
     -------
@@ -145,13 +150,13 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         Body-frame squared residuals of this event, to push into the ring buffer; negative
         when the innovation covariance was not invertible (no update made).
     """
-    px = x[IX_X]
-    py = x[IX_Y]
-    l1 = x[IX_L1]
-    l2 = x[IX_L2]
-    th = x[IX_TH]
-    ex = ex_evt - sigma * x[IX_DX] - px
-    ey = ey_evt - sigma * x[IX_DY] - py
+    px = tf[i, IX_X]
+    py = tf[i, IX_Y]
+    l1 = tf[i, IX_L1]
+    l2 = tf[i, IX_L2]
+    th = tf[i, IX_TH]
+    ex = ex_evt - sigma * tf[i, IX_DX] - px
+    ey = ey_evt - sigma * tf[i, IX_DY] - py
     c = math.cos(th)
     s = math.sin(th)
     u1 = c * ex + s * ey
@@ -186,26 +191,24 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         rg = 4.0 * n_t
     i0 = -h1
     i1 = -h2
-    PCt = work[0]
     # PCt = P Cᵀ (10 x 3)
     for r in range(N_STATE):
-        Pr = P[r]
-        PCt[r, 0] = (Pr[IX_X] * c0x + Pr[IX_Y] * c0y + Pr[IX_L1] * c0l1 + Pr[IX_L2] * c0l2
-                     + Pr[IX_TH] * c0t + Pr[IX_DX] * c0dx + Pr[IX_DY] * c0dy)
-        PCt[r, 1] = (Pr[IX_X] * c1x + Pr[IX_Y] * c1y + Pr[IX_L1] * c1l1 + Pr[IX_L2] * c1l2
-                     + Pr[IX_TH] * c1t + Pr[IX_DX] * c1dx + Pr[IX_DY] * c1dy)
-        PCt[r, 2] = Pr[IX_L1] * c2l1 + Pr[IX_L2] * c2l2
+        tf[i, OWK + 3 * (r) + 0] = (tf[i, OP + 10 * r + IX_X] * c0x + tf[i, OP + 10 * r + IX_Y] * c0y + tf[i, OP + 10 * r + IX_L1] * c0l1 + tf[i, OP + 10 * r + IX_L2] * c0l2
+                     + tf[i, OP + 10 * r + IX_TH] * c0t + tf[i, OP + 10 * r + IX_DX] * c0dx + tf[i, OP + 10 * r + IX_DY] * c0dy)
+        tf[i, OWK + 3 * (r) + 1] = (tf[i, OP + 10 * r + IX_X] * c1x + tf[i, OP + 10 * r + IX_Y] * c1y + tf[i, OP + 10 * r + IX_L1] * c1l1 + tf[i, OP + 10 * r + IX_L2] * c1l2
+                     + tf[i, OP + 10 * r + IX_TH] * c1t + tf[i, OP + 10 * r + IX_DX] * c1dx + tf[i, OP + 10 * r + IX_DY] * c1dy)
+        tf[i, OWK + 3 * (r) + 2] = tf[i, OP + 10 * r + IX_L1] * c2l1 + tf[i, OP + 10 * r + IX_L2] * c2l2
     # S = C P Cᵀ + R (symmetric 3x3)
-    s00 = (c0x * PCt[IX_X, 0] + c0y * PCt[IX_Y, 0] + c0l1 * PCt[IX_L1, 0] + c0l2 * PCt[IX_L2, 0]
-           + c0t * PCt[IX_TH, 0] + c0dx * PCt[IX_DX, 0] + c0dy * PCt[IX_DY, 0]) + 1.0
-    s01 = (c0x * PCt[IX_X, 1] + c0y * PCt[IX_Y, 1] + c0l1 * PCt[IX_L1, 1] + c0l2 * PCt[IX_L2, 1]
-           + c0t * PCt[IX_TH, 1] + c0dx * PCt[IX_DX, 1] + c0dy * PCt[IX_DY, 1])
-    s11 = (c1x * PCt[IX_X, 1] + c1y * PCt[IX_Y, 1] + c1l1 * PCt[IX_L1, 1] + c1l2 * PCt[IX_L2, 1]
-           + c1t * PCt[IX_TH, 1] + c1dx * PCt[IX_DX, 1] + c1dy * PCt[IX_DY, 1]) + 1.0
+    s00 = (c0x * tf[i, OWK + 3 * (IX_X) + 0] + c0y * tf[i, OWK + 3 * (IX_Y) + 0] + c0l1 * tf[i, OWK + 3 * (IX_L1) + 0] + c0l2 * tf[i, OWK + 3 * (IX_L2) + 0]
+           + c0t * tf[i, OWK + 3 * (IX_TH) + 0] + c0dx * tf[i, OWK + 3 * (IX_DX) + 0] + c0dy * tf[i, OWK + 3 * (IX_DY) + 0]) + 1.0
+    s01 = (c0x * tf[i, OWK + 3 * (IX_X) + 1] + c0y * tf[i, OWK + 3 * (IX_Y) + 1] + c0l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c0l2 * tf[i, OWK + 3 * (IX_L2) + 1]
+           + c0t * tf[i, OWK + 3 * (IX_TH) + 1] + c0dx * tf[i, OWK + 3 * (IX_DX) + 1] + c0dy * tf[i, OWK + 3 * (IX_DY) + 1])
+    s11 = (c1x * tf[i, OWK + 3 * (IX_X) + 1] + c1y * tf[i, OWK + 3 * (IX_Y) + 1] + c1l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c1l2 * tf[i, OWK + 3 * (IX_L2) + 1]
+           + c1t * tf[i, OWK + 3 * (IX_TH) + 1] + c1dx * tf[i, OWK + 3 * (IX_DX) + 1] + c1dy * tf[i, OWK + 3 * (IX_DY) + 1]) + 1.0
     if use_g:
-        s02 = c2l1 * PCt[IX_L1, 0] + c2l2 * PCt[IX_L2, 0]
-        s12 = c2l1 * PCt[IX_L1, 1] + c2l2 * PCt[IX_L2, 1]
-        s22 = c2l1 * PCt[IX_L1, 2] + c2l2 * PCt[IX_L2, 2] + rg
+        s02 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 0] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 0]
+        s12 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 1]
+        s22 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 2] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 2] + rg
     else:
         s02 = 0.0
         s12 = 0.0
@@ -215,7 +218,6 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
     A01 = s02 * s12 - s01 * s22
     A02 = s01 * s12 - s02 * s11
     det = s00 * A00 + s01 * A01 + s02 * A02
-    work[2, 0, 0] = u1
     if not (det > 1e-300) or not math.isfinite(det):
         return -1.0, -1.0
     A11 = s00 * s22 - s02 * s02
@@ -233,53 +235,55 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         A12 = 0.0
         A22 = 0.0
     # K = PCt S⁻¹ ; x += K innov
-    K = work[1]
     for r in range(N_STATE):
-        p0 = PCt[r, 0]
-        p1 = PCt[r, 1]
-        p2 = PCt[r, 2]
+        p0 = tf[i, OWK + 3 * (r) + 0]
+        p1 = tf[i, OWK + 3 * (r) + 1]
+        p2 = tf[i, OWK + 3 * (r) + 2]
         k0 = p0 * A00 + p1 * A01 + p2 * A02
         k1 = p0 * A01 + p1 * A11 + p2 * A12
         k2 = p0 * A02 + p1 * A12 + p2 * A22
-        K[r, 0] = k0
-        K[r, 1] = k1
-        K[r, 2] = k2
-        x[r] += k0 * i0 + k1 * i1 + k2 * i2
+        tf[i, OWK + 30 + 3 * r + 0] = k0
+        tf[i, OWK + 30 + 3 * r + 1] = k1
+        tf[i, OWK + 30 + 3 * r + 2] = k2
+        tf[i, r] += k0 * i0 + k1 * i1 + k2 * i2
     if joseph:
-        _joseph(P, K, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t,
+        _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t,
                 c1dx, c1dy, c2l1, c2l2, rg if use_g else 0.0)
     else:
         # P <- P - K (P Cᵀ)ᵀ, kept exactly symmetric
         for r in range(N_STATE):
             for q in range(r, N_STATE):
-                v = P[r, q] - 0.5 * (K[r, 0] * PCt[q, 0] + K[r, 1] * PCt[q, 1]
-                                     + K[r, 2] * PCt[q, 2] + K[q, 0] * PCt[r, 0]
-                                     + K[q, 1] * PCt[r, 1] + K[q, 2] * PCt[r, 2])
-                P[r, q] = v
-                P[q, r] = v
-    if x[IX_L1] < lam_min:
-        x[IX_L1] = lam_min
-    elif x[IX_L1] > lam_max:
-        x[IX_L1] = lam_max
-    if x[IX_L2] < lam_min:
-        x[IX_L2] = lam_min
-    elif x[IX_L2] > lam_max:
-        x[IX_L2] = lam_max
-    work[2, 0, 1] = u2
-    work[2, 0, 2] = h1 * h1 + h2 * h2
+                v = tf[i, OP + 10 * (r) + (q)] - 0.5 * (tf[i, OWK + 30 + 3 * r + 0] * tf[i, OWK + 3 * (q) + 0] + tf[i, OWK + 30 + 3 * r + 1] * tf[i, OWK + 3 * (q) + 1]
+                                     + tf[i, OWK + 30 + 3 * r + 2] * tf[i, OWK + 3 * (q) + 2] + tf[i, OWK + 30 + 3 * q + 0] * tf[i, OWK + 3 * (r) + 0]
+                                     + tf[i, OWK + 30 + 3 * q + 1] * tf[i, OWK + 3 * (r) + 1] + tf[i, OWK + 30 + 3 * q + 2] * tf[i, OWK + 3 * (r) + 2])
+                tf[i, OP + 10 * (r) + (q)] = v
+                tf[i, OP + 10 * (q) + (r)] = v
+    if tf[i, IX_L1] < lam_min:
+        tf[i, IX_L1] = lam_min
+    elif tf[i, IX_L1] > lam_max:
+        tf[i, IX_L1] = lam_max
+    if tf[i, IX_L2] < lam_min:
+        tf[i, IX_L2] = lam_min
+    elif tf[i, IX_L2] > lam_max:
+        tf[i, IX_L2] = lam_max
+    tf[i, OWK + 60] = u1
+    tf[i, OWK + 61] = u2
+    tf[i, OWK + 62] = h1 * h1 + h2 * h2
     return u1 * u1, u2 * u2
 
 
 @njit(cache=True)
-def _joseph(P, K, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t, c1dx, c1dy,
-            c2l1, c2l2, rg):
-    """P <- (I - K C) P (I - K C)ᵀ + K R Kᵀ (Joseph form, numerically safer)."""
+def _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t, c1dx,
+                c1dy, c2l1, c2l2, rg):
+    """P <- (I - K C) P (I - K C)ᵀ + K R Kᵀ (Joseph form, numerically safer), on a row."""
     C = np.zeros((3, N_STATE))
     C[0, IX_X], C[0, IX_Y], C[0, IX_L1], C[0, IX_L2], C[0, IX_TH] = c0x, c0y, c0l1, c0l2, c0t
     C[0, IX_DX], C[0, IX_DY] = c0dx, c0dy
     C[1, IX_X], C[1, IX_Y], C[1, IX_L1], C[1, IX_L2], C[1, IX_TH] = c1x, c1y, c1l1, c1l2, c1t
     C[1, IX_DX], C[1, IX_DY] = c1dx, c1dy
     C[2, IX_L1], C[2, IX_L2] = c2l1, c2l2
+    K = tf[i, OWK + 30:OWK + 60].copy().reshape(N_STATE, 3)
+    P = tf[i, OP:OP + 100].copy().reshape(N_STATE, N_STATE)
     A = np.eye(N_STATE) - K @ C
     Pn = A @ P @ A.T
     for r in range(N_STATE):
@@ -288,8 +292,42 @@ def _joseph(P, K, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c
     for r in range(N_STATE):
         for q in range(r, N_STATE):
             v = 0.5 * (Pn[r, q] + Pn[q, r])
-            P[r, q] = v
-            P[q, r] = v
+            tf[i, OP + 10 * r + q] = v
+            tf[i, OP + 10 * q + r] = v
+
+
+@njit(cache=True)
+def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
+    """:func:`predict_row` on separate ``x`` (10,) and ``P`` (10, 10) arrays, in place."""
+    tf = np.empty((1, ROW_LEN))
+    tf[0, 0:N_STATE] = x
+    tf[0, OP:OP + 100] = P.ravel()
+    dt = predict_row(tf, 0, dt_s, qdiag, 0, vel_mode, q_vel_aligned, aligned_ratio)
+    x[:] = tf[0, 0:N_STATE]
+    P[:, :] = tf[0, OP:OP + 100].reshape(N_STATE, N_STATE)
+    return dt
+
+
+@njit(cache=True)
+def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, lam_min, lam_max,
+               work):
+    """:func:`update_row` on separate ``x`` (10,) and ``P`` (10, 10) arrays, in place.
+
+    ``work`` is a C-contiguous float64 (3, 10, 3) array; ``work[2, 0, :3]`` receives
+    ``[u1, u2, HᵀH]`` (body-frame residual at the predicted state, px, and |H|²).
+    """
+    tf = np.empty((1, ROW_LEN))
+    tf[0, 0:N_STATE] = x
+    tf[0, OP:OP + 100] = P.ravel()
+    u1sq, u2sq = update_row(tf, 0, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
+                            lam_min, lam_max)
+    x[:] = tf[0, 0:N_STATE]
+    P[:, :] = tf[0, OP:OP + 100].reshape(N_STATE, N_STATE)
+    d = work.reshape(-1)
+    d[60] = tf[0, OWK + 60]
+    d[61] = tf[0, OWK + 61]
+    d[62] = tf[0, OWK + 62]
+    return u1sq, u2sq
 
 
 @njit(cache=True)

@@ -33,17 +33,17 @@ _jitcache.check()
 
 from aemot_core.detector import detector_event
 from aemot_core.ekf import (
-    IX_DX, IX_DY, IX_L1, IX_L2, IX_TH, IX_VX, IX_VY, IX_X, IX_Y, canonical_shape, ekf_predict,
-    ekf_update,
+    IX_DX, IX_DY, IX_L1, IX_L2, IX_TH, IX_VX, IX_VY, IX_X, IX_Y, OP, canonical_shape, predict_row,
+    update_row,
 )
 from aemot_core.outputs import PATCH_SIZE
 from aemot_core.tracks import (
     F_DTMEAN, F_ER, F_GA, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
     I_PRV, I_PTAU, I_RCOUNT, I_REQSEQ, I_RHEAD, I_STATUS, I_TCREATED, I_TID, I_TLAST, I_VCOUNT,
-    I_VHEAD, SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS, SC_EVENT_INDEX,
-    SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID, SC_NEXT_SAMPLE,
-    SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED, SC_UPDATES,
-    SC_VERDICTS, SC_VERDICTS_STALE,
+    I_VHEAD, COARSE, OPATCH, ORING, OV, SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS,
+    SC_EVENT_INDEX, SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID,
+    SC_NEXT_SAMPLE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
+    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE,
 )
 
 # status codes (TrackStatus)
@@ -79,11 +79,14 @@ STOP_REQUEST = 4
 
 
 class KParams(NamedTuple):
-    """Scalar parameters unpacked from :class:`~aemot_core.config.AemotConfig`."""
+    """Scalar parameters, packed into two arrays for the kernels.
 
+    numba passes a NamedTuple of ~70 scalars to every helper as ~70 separate arguments;
+    two arrays (``pi`` int64 for ints and flags, ``pf`` float64) cost two. Use
+    :func:`pack_params` to build them and the ``PI_*`` / ``PF_*`` indices to read them.
+    """
     width: int
     height: int
-    # detector
     det_enabled: bool
     half: int
     alpha_s: float
@@ -92,11 +95,10 @@ class KParams(NamedTuple):
     min_active: int
     min_contrib: int
     min_aniso: float
-    sae_pol: int          # 0 all, 1 positive only, -1 negative only
+    sae_pol: int
     max_tracks: int
     init_flow_vel: bool
     init_speed: float
-    # filter
     ring_len: int
     lam_init: float
     lam_min: float
@@ -107,7 +109,6 @@ class KParams(NamedTuple):
     aligned_after: int
     g_consistent: bool
     joseph: bool
-    # association
     gate_euclid: bool
     mahal_sq: bool
     gate_thr: float
@@ -117,12 +118,11 @@ class KParams(NamedTuple):
     euc_min_r: float
     euc_alpha: float
     pregate: float
-    refresh_mode: int     # 0 off, 1 local, 2 global
+    refresh_mode: int
     cell_px: int
     ncx: int
     ncy: int
     max_matches: int
-    # management
     eval_us: int
     margin: float
     valid_to_us: float
@@ -132,7 +132,6 @@ class KParams(NamedTuple):
     min_ev_to: int
     max_ratio: float
     dt_w: float
-    # validation
     rule_mode: bool
     patch_events: int
     buf_size: int
@@ -145,18 +144,110 @@ class KParams(NamedTuple):
     rule_speed: float
     rule_min_ev: int
     emit_patches: bool
-    # output
     sample_us: int
     record_assign: bool
+    rule_buffered: bool
+    rule_verdict_events: int
 
 
-# Helpers take the individual arrays they need (never the TrackBank tuple: numba would
-# reference-count all of its arrays at every block boundary, ~1 µs per call).
+PI_WIDTH = 0
+PI_HEIGHT = 1
+PI_DET_ENABLED = 2
+PI_HALF = 3
+PI_CADENCE = 4
+PI_MIN_ACTIVE = 5
+PI_MIN_CONTRIB = 6
+PI_SAE_POL = 7
+PI_MAX_TRACKS = 8
+PI_INIT_FLOW_VEL = 9
+PI_RING_LEN = 10
+PI_VEL_MODE = 11
+PI_ALIGNED_AFTER = 12
+PI_G_CONSISTENT = 13
+PI_JOSEPH = 14
+PI_GATE_EUCLID = 15
+PI_MAHAL_SQ = 16
+PI_YOUNG_EVENTS = 17
+PI_REFRESH_MODE = 18
+PI_CELL_PX = 19
+PI_NCX = 20
+PI_NCY = 21
+PI_MAX_MATCHES = 22
+PI_EVAL_US = 23
+PI_MIN_EV_TO = 24
+PI_RULE_MODE = 25
+PI_PATCH_EVENTS = 26
+PI_BUF_SIZE = 27
+PI_REJECT_MAJORITY = 28
+PI_PATCH_PER_EVENT = 29
+PI_RULE_MIN_EV = 30
+PI_EMIT_PATCHES = 31
+PI_SAMPLE_US = 32
+PI_RECORD_ASSIGN = 33
+PI_RULE_BUFFERED = 34
+PI_RULE_VERDICT_EVENTS = 35
+N_PI = 36
+
+PF_ALPHA_S = 0
+PF_DET_THR = 1
+PF_MIN_ANISO = 2
+PF_INIT_SPEED = 3
+PF_LAM_INIT = 4
+PF_LAM_MIN = 5
+PF_LAM_MAX = 6
+PF_Q_VEL_ALIGNED = 7
+PF_ALIGNED_RATIO = 8
+PF_GATE_THR = 9
+PF_CAND_THR = 10
+PF_YOUNG_R = 11
+PF_EUC_MIN_R = 12
+PF_EUC_ALPHA = 13
+PF_PREGATE = 14
+PF_MARGIN = 15
+PF_VALID_TO_US = 16
+PF_CAND_TO_US = 17
+PF_VALID_RATE_F = 18
+PF_CAND_RATE_F = 19
+PF_MAX_RATIO = 20
+PF_DT_W = 21
+PF_VTHR = 22
+PF_PATCH_ALPHA = 23
+PF_RULE_PVAR = 24
+PF_RULE_LAM = 25
+PF_RULE_SPEED = 26
+N_PF = 27
+
+
+# extra entries after the KParams fields
+PI_G_FREE = N_PI          # offset of the free stack in the grid vector
+PI_G_LIVE = N_PI + 1      # offset of the live list in the grid vector
+PI_MCX = N_PI + 2         # coarse grid cells along x
+PI_MCY = N_PI + 3         # coarse grid cells along y
+PF_P0 = N_PF              # 10 initial variances
+PF_Q = N_PF + 10          # 10 process-noise densities
+
+
+def pack_params(prm: KParams, p0, qdiag, g_free: int, g_live: int, mcx: int, mcy: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(pi, pf)`` arrays holding the fields of ``prm`` plus the extra entries."""
+    pi = np.array([int(getattr(prm, f)) for f in _PI_FIELDS] + [g_free, g_live, mcx, mcy],
+                  dtype=np.int64)
+    pf = np.array([float(getattr(prm, f)) for f in _PF_FIELDS] + list(p0) + list(qdiag),
+                  dtype=np.float64)
+    return pi, pf
+
+
+_PI_FIELDS = ('width', 'height', 'det_enabled', 'half', 'cadence', 'min_active', 'min_contrib', 'sae_pol', 'max_tracks', 'init_flow_vel', 'ring_len', 'vel_mode', 'aligned_after', 'g_consistent', 'joseph', 'gate_euclid', 'mahal_sq', 'young_events', 'refresh_mode', 'cell_px', 'ncx', 'ncy', 'max_matches', 'eval_us', 'min_ev_to', 'rule_mode', 'patch_events', 'buf_size', 'reject_majority', 'patch_per_event', 'rule_min_ev', 'emit_patches', 'sample_us', 'record_assign', 'rule_buffered', 'rule_verdict_events')
+_PF_FIELDS = ('alpha_s', 'det_thr', 'min_aniso', 'init_speed', 'lam_init', 'lam_min', 'lam_max', 'q_vel_aligned', 'aligned_ratio', 'gate_thr', 'cand_thr', 'young_r', 'euc_min_r', 'euc_alpha', 'pregate', 'margin', 'valid_to_us', 'cand_to_us', 'valid_rate_f', 'cand_rate_f', 'max_ratio', 'dt_w', 'vthr', 'patch_alpha', 'rule_pvar', 'rule_lam', 'rule_speed')
+
+
+# Helpers take the three track arrays (ti, tf, grid) and the two parameter arrays (pi, pf):
+# numba reference-counts every array argument at every call, so fewer arrays = faster calls.
 
 # ----------------------------------------------------------------------------- grid / live list
 
 @njit(cache=True)
-def _grid_remove(ti, cell_head, i):
+def _grid_remove(ti, grid, i):
     c = ti[i, I_CELL]
     if c < 0:
         return
@@ -165,7 +256,7 @@ def _grid_remove(ti, cell_head, i):
     if p >= 0:
         ti[p, I_NXT] = n
     else:
-        cell_head[c] = n
+        grid[c] = n
     if n >= 0:
         ti[n, I_PRV] = p
     ti[i, I_CELL] = -1
@@ -174,25 +265,14 @@ def _grid_remove(ti, cell_head, i):
 
 
 @njit(cache=True)
-def _grid_insert(ti, cell_head, i, c):
-    h = cell_head[c]
-    ti[i, I_NXT] = h
-    ti[i, I_PRV] = -1
-    if h >= 0:
-        ti[h, I_PRV] = i
-    cell_head[c] = i
-    ti[i, I_CELL] = c
-
-
-@njit(cache=True)
-def _refresh_gate(ti, tf, x, cell_head, prm, i):
+def _refresh_gate(ti, tf, grid, pi, pf, i):
     """Recompute the gate quadratic form, bounding radius and grid cell of slot ``i``."""
-    l1 = x[i, IX_L1]
-    l2 = x[i, IX_L2]
-    th = x[i, IX_TH]
+    l1 = tf[i, IX_L1]
+    l2 = tf[i, IX_L2]
+    th = tf[i, IX_TH]
     c = math.cos(th)
     s = math.sin(th)
-    if prm.mahal_sq:
+    if pi[PI_MAHAL_SQ]:
         i1 = 1.0 / (l1 * l1)
         i2 = 1.0 / (l2 * l2)
     else:
@@ -203,54 +283,48 @@ def _refresh_gate(ti, tf, x, cell_head, prm, i):
     tf[i, F_GC] = s * s * i1 + c * c * i2
     lmax = max(l1, l2)
     if ti[i, I_STATUS] == VALID:
-        if prm.gate_euclid:
+        if pi[PI_GATE_EUCLID]:
             r = tf[i, F_ER]
-        elif prm.mahal_sq:
-            r = math.sqrt(prm.gate_thr) * lmax
+        elif pi[PI_MAHAL_SQ]:
+            r = math.sqrt(pf[PF_GATE_THR]) * lmax
         else:
-            r = math.sqrt(prm.gate_thr * lmax)
+            r = math.sqrt(pf[PF_GATE_THR] * lmax)
+    elif ti[i, I_NEV] <= pi[PI_YOUNG_EVENTS]:
+        r = pf[PF_YOUNG_R]
+    elif pi[PI_MAHAL_SQ]:
+        r = math.sqrt(pf[PF_CAND_THR]) * lmax
     else:
-        if ti[i, I_NEV] <= prm.young_events:
-            r = prm.young_r
-        elif prm.mahal_sq:
-            r = math.sqrt(prm.cand_thr) * lmax
-        else:
-            r = math.sqrt(prm.cand_thr * lmax)
-    if r > prm.pregate:
-        r = prm.pregate
-    dx = x[i, IX_DX]
-    dy = x[i, IX_DY]
+        r = math.sqrt(pf[PF_CAND_THR] * lmax)
+    if r > pf[PF_PREGATE]:
+        r = pf[PF_PREGATE]
+    dx = tf[i, IX_DX]
+    dy = tf[i, IX_DY]
     r += math.sqrt(dx * dx + dy * dy)
     tf[i, F_GR] = r
-    px = x[i, IX_X]
-    py = x[i, IX_Y]
-    newc = prm.ncx * prm.ncy  # overflow list
-    if r <= prm.cell_px and px >= 0.0 and py >= 0.0 and px < prm.ncx * prm.cell_px and \
-            py < prm.ncy * prm.cell_px:
-        newc = int(py // prm.cell_px) * prm.ncx + int(px // prm.cell_px)
+    px = tf[i, IX_X]
+    py = tf[i, IX_Y]
+    cell = pi[PI_CELL_PX]
+    ncx = pi[PI_NCX]
+    ncy = pi[PI_NCY]
+    mcx = pi[PI_MCX]
+    mcy = pi[PI_MCY]
+    nfine = ncx * ncy
+    newc = nfine + mcx * mcy  # overflow list
+    if px >= 0.0 and py >= 0.0 and px < ncx * cell and py < ncy * cell:
+        if r <= cell:
+            newc = int(py // cell) * ncx + int(px // cell)
+        elif r <= COARSE * cell:
+            cc = COARSE * cell
+            newc = nfine + int(py // cc) * mcx + int(px // cc)
     if newc != ti[i, I_CELL]:
-        _grid_remove(ti, cell_head, i)
-        _grid_insert(ti, cell_head, i, newc)
-
-
-@njit(cache=True)
-def _live_add(ti, live, sc, i):
-    n = sc[SC_N_LIVE]
-    live[n] = i
-    ti[i, I_LIVEPOS] = n
-    sc[SC_N_LIVE] = n + 1
-
-
-@njit(cache=True)
-def _live_remove(ti, live, sc, i):
-    n = sc[SC_N_LIVE] - 1
-    pos = ti[i, I_LIVEPOS]
-    last = live[n]
-    live[pos] = last
-    ti[last, I_LIVEPOS] = pos
-    live[n] = -1
-    ti[i, I_LIVEPOS] = -1
-    sc[SC_N_LIVE] = n
+        _grid_remove(ti, grid, i)
+        h = grid[newc]
+        ti[i, I_NXT] = h
+        ti[i, I_PRV] = -1
+        if h >= 0:
+            ti[h, I_PRV] = i
+        grid[newc] = i
+        ti[i, I_CELL] = newc
 
 
 # ----------------------------------------------------------------------------- lifecycle
@@ -269,17 +343,16 @@ def _life_row(life, counts, t, tid, kind, reason, x, y, n_ev):
 
 
 @njit(cache=True)
-def _create(ti, tf, x, P, patch, vbuf, cell_head, free, live, sc, prm, p0, t, ex, ey, vx, vy,
-            reason, life, counts):
+def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     nf = sc[SC_N_FREE]
     if nf <= 0:
         return -1
-    i = free[nf - 1]
+    gfree = pi[PI_G_FREE]
+    i = grid[gfree + nf - 1]
     sc[SC_N_FREE] = nf - 1
     tid = sc[SC_NEXT_ID]
     sc[SC_NEXT_ID] = tid + 1
-    for j in range(ti.shape[1]):
-        ti[i, j] = 0
+    ti[i, :] = 0
     ti[i, I_STATUS] = CANDIDATE
     ti[i, I_TID] = tid
     ti[i, I_TLAST] = t
@@ -288,51 +361,55 @@ def _create(ti, tf, x, P, patch, vbuf, cell_head, free, live, sc, prm, p0, t, ex
     ti[i, I_CELL] = -1
     ti[i, I_NXT] = -1
     ti[i, I_PRV] = -1
-    for j in range(tf.shape[1]):
-        tf[i, j] = 0.0
+    tf[i, :] = 0.0
     tf[i, F_DTMEAN] = -1.0
-    tf[i, F_ER] = prm.euc_min_r
-    for j in range(10):
-        x[i, j] = 0.0
-    x[i, IX_X] = ex
-    x[i, IX_Y] = ey
-    x[i, IX_VX] = vx
-    x[i, IX_VY] = vy
-    x[i, IX_L1] = prm.lam_init
-    x[i, IX_L2] = prm.lam_init
+    tf[i, F_ER] = pf[PF_EUC_MIN_R]
+    tf[i, IX_X] = ex
+    tf[i, IX_Y] = ey
+    tf[i, IX_VX] = vx
+    tf[i, IX_VY] = vy
+    tf[i, IX_L1] = pf[PF_LAM_INIT]
+    tf[i, IX_L2] = pf[PF_LAM_INIT]
     for a in range(10):
-        for b in range(10):
-            P[i, a, b] = 0.0
-        P[i, a, a] = p0[a]
-    patch[i, :, :] = 0.0
-    vbuf[i, :] = 0
-    _refresh_gate(ti, tf, x, cell_head, prm, i)
-    _live_add(ti, live, sc, i)
+        tf[i, OP + 11 * a] = pf[PF_P0 + a]
+    _refresh_gate(ti, tf, grid, pi, pf, i)
+    n = sc[SC_N_LIVE]
+    grid[pi[PI_G_LIVE] + n] = i
+    ti[i, I_LIVEPOS] = n
+    sc[SC_N_LIVE] = n + 1
     sc[SC_CREATED] += 1
     _life_row(life, counts, t, tid, K_CREATE, reason, ex, ey, 0)
     return i
 
 
 @njit(cache=True)
-def _delete(ti, x, cell_head, free, live, sc, i, t, reason, life, counts):
-    _grid_remove(ti, cell_head, i)
-    _live_remove(ti, live, sc, i)
+def _delete(ti, tf, grid, sc, pi, i, t, reason, life, counts):
+    _grid_remove(ti, grid, i)
+    glive = pi[PI_G_LIVE]
+    n = sc[SC_N_LIVE] - 1
+    pos = ti[i, I_LIVEPOS]
+    last = grid[glive + n]
+    grid[glive + pos] = last
+    ti[last, I_LIVEPOS] = pos
+    grid[glive + n] = -1
+    ti[i, I_LIVEPOS] = -1
+    sc[SC_N_LIVE] = n
     ti[i, I_STATUS] = EMPTY
     nf = sc[SC_N_FREE]
-    free[nf] = i
+    grid[pi[PI_G_FREE] + nf] = i
     sc[SC_N_FREE] = nf + 1
     sc[SC_DELETED] += 1
     sc[SC_DEL_BASE + reason] += 1
-    _life_row(life, counts, t, ti[i, I_TID], K_DELETE, reason, x[i, IX_X], x[i, IX_Y],
+    _life_row(life, counts, t, ti[i, I_TID], K_DELETE, reason, tf[i, IX_X], tf[i, IX_Y],
               ti[i, I_NEV])
 
 
 @njit(cache=True)
-def _promote(ti, tf, x, cell_head, sc, prm, i, t, reason, life, counts):
+def _promote(ti, tf, grid, sc, pi, pf, i, t, reason, life, counts):
     ti[i, I_STATUS] = VALID
     sc[SC_PROMOTED] += 1
-    _refresh_gate(ti, tf, x, cell_head, prm, i)
-    _life_row(life, counts, t, ti[i, I_TID], K_PROMOTE, reason, x[i, IX_X], x[i, IX_Y],
+    _refresh_gate(ti, tf, grid, pi, pf, i)
+    _life_row(life, counts, t, ti[i, I_TID], K_PROMOTE, reason, tf[i, IX_X], tf[i, IX_Y],
               ti[i, I_NEV])
 
 
@@ -346,127 +423,102 @@ def _round_half_away(v):
 
 
 @njit(cache=True)
-def _patch_add(ti, x, patch, prm, i, ex, ey, sigma, t):
-    c = _round_half_away(ex - x[i, IX_X] + 14.0)
-    r = _round_half_away(ey - x[i, IX_Y] + 14.0)
-    if c < 0 or r < 0 or c >= PATCH_SIZE or r >= PATCH_SIZE:
-        return
-    if prm.patch_per_event:
-        # exact per-event forgetting: store sigma * exp(alpha (t - tau)), rebase when large
-        age = (t - ti[i, I_PTAU]) * 1e-6 * prm.patch_alpha
-        if age > 30.0:
-            f = math.exp(-age)
-            for a in range(PATCH_SIZE):
-                for b in range(PATCH_SIZE):
-                    patch[i, a, b] *= f
-            ti[i, I_PTAU] = t
-            age = 0.0
-        patch[i, r, c] += sigma * math.exp(age)
-    else:
-        if ti[i, I_PN] == 0:
-            ti[i, I_PTAU] = t
-        patch[i, r, c] += sigma
-    ti[i, I_PN] += 1
-
-
-@njit(cache=True)
-def _patch_read(ti, patch, prm, i, out):
+def _patch_read(ti, tf, pf, pi, i, out):
     """Write the decayed patch of slot ``i`` (as of its last event) into ``out`` (float32)."""
     t_ref = ti[i, I_TLAST]
-    f = math.exp(-prm.patch_alpha * (t_ref - ti[i, I_PTAU]) * 1e-6)
-    if prm.patch_per_event:
-        for r in range(PATCH_SIZE):
-            for c in range(PATCH_SIZE):
-                out[r, c] = patch[i, r, c] * f
-    else:
-        # reference semantics: the decay is applied to the stored patch, then the clock moves
-        for r in range(PATCH_SIZE):
-            for c in range(PATCH_SIZE):
-                v = patch[i, r, c] * f
-                patch[i, r, c] = v
-                out[r, c] = v
+    f = math.exp(-pf[PF_PATCH_ALPHA] * (t_ref - ti[i, I_PTAU]) * 1e-6)
+    lazy = not pi[PI_PATCH_PER_EVENT]
+    for r in range(PATCH_SIZE):
+        for c in range(PATCH_SIZE):
+            v = tf[i, OPATCH + PATCH_SIZE * r + c] * f
+            out[r, c] = v
+            if lazy:
+                # reference semantics: the decay is applied to the stored patch, clock moves
+                tf[i, OPATCH + PATCH_SIZE * r + c] = v
+    if lazy:
         ti[i, I_PTAU] = t_ref
 
 
 # ----------------------------------------------------------------------------- evaluation
 
 @njit(cache=True)
-def _state_check(x, P, prm, i):
+def _state_check(tf, pi, pf, i):
     """Reason to delete slot ``i`` from its state alone, or 0."""
     for j in range(10):
-        if not math.isfinite(x[i, j]):
+        if not math.isfinite(tf[i, j]):
             return R_NUMERIC
-    if not (math.isfinite(P[i, 0, 0]) and math.isfinite(P[i, 1, 1])):
+    if not (math.isfinite(tf[i, OP]) and math.isfinite(tf[i, OP + 11])):
         return R_NUMERIC
-    m = prm.margin
-    px = x[i, IX_X]
-    py = x[i, IX_Y]
+    m = pf[PF_MARGIN]
+    px = tf[i, IX_X]
+    py = tf[i, IX_Y]
     # reference: p_x < 1 or p_x > W - 1 (margin 1 px)
-    if px < m or px > prm.width - m or py < m or py > prm.height - m:
+    if px < m or px > pi[PI_WIDTH] - m or py < m or py > pi[PI_HEIGHT] - m:
         return R_OUT_OF_FRAME
-    l1 = x[i, IX_L1]
-    l2 = x[i, IX_L2]
-    if l1 > prm.max_ratio * l2 or l2 > prm.max_ratio * l1:
+    l1 = tf[i, IX_L1]
+    l2 = tf[i, IX_L2]
+    mr = pf[PF_MAX_RATIO]
+    if l1 > mr * l2 or l2 > mr * l1:
         return R_DEGENERATE
     return 0
 
 
 @njit(cache=True)
-def _timeout_check(ti, tf, prm, i, t_now):
+def _timeout_check(ti, tf, pi, pf, i, t_now):
     """Reason to delete slot ``i`` for inactivity at ``t_now``, or 0."""
     gap = float(t_now - ti[i, I_TLAST])
     n = ti[i, I_NEV]
     dtm_us = tf[i, F_DTMEAN] * 1e6
     if ti[i, I_STATUS] == VALID:
-        if n > prm.min_ev_to:
-            if gap > prm.valid_to_us:
+        if n > pi[PI_MIN_EV_TO]:
+            if gap > pf[PF_VALID_TO_US]:
                 return R_TIMEOUT
-            if dtm_us > 0.0 and gap > prm.valid_rate_f * dtm_us:
+            if dtm_us > 0.0 and gap > pf[PF_VALID_RATE_F] * dtm_us:
                 return R_RATE_TIMEOUT
     else:
-        if gap > prm.cand_to_us:
+        if gap > pf[PF_CAND_TO_US]:
             return R_TIMEOUT
-        if not prm.rule_mode and n > prm.min_ev_to and dtm_us > 0.0 and \
-                gap > prm.cand_rate_f * dtm_us:
+        if not pi[PI_RULE_MODE] and n > pi[PI_MIN_EV_TO] and dtm_us > 0.0 and \
+                gap > pf[PF_CAND_RATE_F] * dtm_us:
             return R_RATE_TIMEOUT
     return 0
 
 
 @njit(cache=True)
-def _evaluate(ti, tf, x, cell_head, free, live, sc, prm, t_now, life, counts):
-    n = sc[SC_N_LIVE]
-    for k in range(n - 1, -1, -1):
-        i = live[k]
-        reason = _timeout_check(ti, tf, prm, i, t_now)
+def _evaluate(ti, tf, grid, sc, pi, pf, t_now, life, counts):
+    glive = pi[PI_G_LIVE]
+    for k in range(sc[SC_N_LIVE] - 1, -1, -1):
+        i = grid[glive + k]
+        reason = _timeout_check(ti, tf, pi, pf, i, t_now)
         if reason != 0:
-            _delete(ti, x, cell_head, free, live, sc, i, t_now, reason, life, counts)
+            _delete(ti, tf, grid, sc, pi, i, t_now, reason, life, counts)
 
 
 @njit(cache=True)
-def emit_samples(ti, tf, x, P, live, sc, t_tick, samples, counts):
+def emit_samples(ti, tf, grid, sc, pi, t_tick, samples, counts):
     """Append one row per live track at ``t_tick`` to ``samples``."""
-    n = sc[SC_N_LIVE]
+    glive = pi[PI_G_LIVE]
     k = counts[C_SAMPLES]
-    for j in range(n):
-        i = live[j]
-        l1, l2, th = canonical_shape(x[i, IX_L1], x[i, IX_L2], x[i, IX_TH])
+    for j in range(sc[SC_N_LIVE]):
+        i = grid[glive + j]
+        l1, l2, th = canonical_shape(tf[i, IX_L1], tf[i, IX_L2], tf[i, IX_TH])
         row = samples[k]
         row.t_us = t_tick
         row.track_id = ti[i, I_TID]
         row.status = ti[i, I_STATUS]
-        row.x = x[i, IX_X]
-        row.y = x[i, IX_Y]
-        row.vx = x[i, IX_VX]
-        row.vy = x[i, IX_VY]
+        row.x = tf[i, IX_X]
+        row.y = tf[i, IX_Y]
+        row.vx = tf[i, IX_VX]
+        row.vy = tf[i, IX_VY]
         row.lambda1 = l1
         row.lambda2 = l2
         row.theta = th
         row.n_events = ti[i, I_NEV]
-        row.q = x[i, 7]
-        row.dx = x[i, IX_DX]
-        row.dy = x[i, IX_DY]
-        row.var_x = P[i, 0, 0]
-        row.var_y = P[i, 1, 1]
+        row.q = tf[i, 7]
+        row.dx = tf[i, IX_DX]
+        row.dy = tf[i, IX_DY]
+        row.var_x = tf[i, OP]
+        row.var_y = tf[i, OP + 11]
         dtm = tf[i, F_DTMEAN]
         row.event_rate_hz = 1.0 / dtm if dtm > 0.0 else 0.0
         k += 1
@@ -476,8 +528,7 @@ def emit_samples(ti, tf, x, P, live, sc, t_tick, samples, counts):
 # ----------------------------------------------------------------------------- verdicts
 
 @njit(cache=True)
-def _apply_verdict(ti, tf, x, vbuf, cell_head, free, live, sc, prm, slot, track_id, prob,
-                   t_now, life, counts):
+def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, counts):
     """Push one verdict into a track's FIFO and apply the decision rules.
 
     Returns 0 (stale: the track is gone), 1 (recorded), 2 (promoted), 3 (deleted).
@@ -487,10 +538,9 @@ def _apply_verdict(ti, tf, x, vbuf, cell_head, free, live, sc, prm, slot, track_
         return 0
     sc[SC_VERDICTS] += 1
     i = slot
-    B = prm.buf_size
-    bit = 1 if prob >= prm.vthr else 0
+    B = pi[PI_BUF_SIZE]
     h = ti[i, I_VHEAD]
-    vbuf[i, h] = bit
+    ti[i, OV + h] = 1 if prob >= pf[PF_VTHR] else 0
     ti[i, I_VHEAD] = (h + 1) % B
     if ti[i, I_VCOUNT] < B:
         ti[i, I_VCOUNT] += 1
@@ -498,42 +548,41 @@ def _apply_verdict(ti, tf, x, vbuf, cell_head, free, live, sc, prm, slot, track_
         return 1
     tot = 0
     for j in range(B):
-        tot += vbuf[i, j]
+        tot += ti[i, OV + j]
     if ti[i, I_STATUS] == VALID:
         if tot == 0:
-            _delete(ti, x, cell_head, free, live, sc, i, t_now, R_CLASSIFIER_REJECT, life,
-                    counts)
+            _delete(ti, tf, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
             return 3
         return 1
     if tot == B:
-        _promote(ti, tf, x, cell_head, sc, prm, i, t_now, R_CLASSIFIER_ACCEPT, life, counts)
+        _promote(ti, tf, grid, sc, pi, pf, i, t_now, R_CLASSIFIER_ACCEPT, life, counts)
         return 2
-    if (prm.reject_majority and 2 * tot <= B) or tot == 0:
-        _delete(ti, x, cell_head, free, live, sc, i, t_now, R_CLASSIFIER_REJECT, life, counts)
+    if (pi[PI_REJECT_MAJORITY] and 2 * tot <= B) or tot == 0:
+        _delete(ti, tf, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
         return 3
     return 1
 
 
 @njit(cache=True)
-def apply_verdicts(ti, tf, x, vbuf, cell_head, free, live, sc, prm, ids, probs, t_now, life,
-                   counts):
+def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
     """Apply many verdicts in order (slot lookup by track id over the live list)."""
+    glive = pi[PI_G_LIVE]
     for j in range(ids.shape[0]):
         slot = -1
         tid = ids[j]
         for k in range(sc[SC_N_LIVE]):
-            i = live[k]
+            i = grid[glive + k]
             if ti[i, I_TID] == tid:
                 slot = i
                 break
-        _apply_verdict(ti, tf, x, vbuf, cell_head, free, live, sc, prm, slot, tid, probs[j],
-                       t_now, life, counts)
+        _apply_verdict(ti, tf, grid, sc, pi, pf, slot, tid, probs[j], t_now, life, counts)
 
 
 # ----------------------------------------------------------------------------- per-track work
 
 @njit(cache=True)
-def _predict(ti, tf, x, P, prm, qdiag, i, t):
+def _predict(ti, tf, pi, pf, i, t):
+    """EKF prediction of slot ``i`` to time ``t`` (µs), with the mean-interval bookkeeping."""
     dt = (t - ti[i, I_TLAST]) * 1e-6
     ti[i, I_TLAST] = t
     if dt < 0.0:
@@ -542,135 +591,178 @@ def _predict(ti, tf, x, P, prm, qdiag, i, t):
     if dm < 0.0:
         tf[i, F_DTMEAN] = dt
     else:
-        tf[i, F_DTMEAN] = (1.0 - prm.dt_w) * dm + prm.dt_w * dt
+        w = pf[PF_DT_W]
+        tf[i, F_DTMEAN] = (1.0 - w) * dm + w * dt
     vm = 0
-    if ti[i, I_NEV] > prm.aligned_after:
-        vm = prm.vel_mode
-    ekf_predict(x[i], P[i], dt, qdiag, vm, prm.q_vel_aligned, prm.aligned_ratio)
+    if ti[i, I_NEV] > pi[PI_ALIGNED_AFTER]:
+        vm = pi[PI_VEL_MODE]
+    predict_row(tf, i, dt, pf, PF_Q, vm, pf[PF_Q_VEL_ALIGNED], pf[PF_ALIGNED_RATIO])
 
 
 @njit(cache=True)
-def _update(ti, x, P, ring, prm, i, ex, ey, sigma, scratch):
-    L = prm.ring_len
+def _update(ti, tf, pi, pf, i, ex, ey, sigma):
+    """EKF update of slot ``i`` with one event, then push it into the ring buffer."""
+    L = pi[PI_RING_LEN]
     cnt = ti[i, I_RCOUNT]
     n_old = cnt if cnt < L - 1 else L - 1
     s1 = 0.0
     s2 = 0.0
     h = ti[i, I_RHEAD]
-    for j in range(n_old):
-        pos = (h - 1 - j) % L
-        s1 += ring[i, pos, 0]
-        s2 += ring[i, pos, 1]
-    u1sq, u2sq = ekf_update(x[i], P[i], ex, ey, sigma, s1, s2, n_old, prm.g_consistent,
-                            prm.joseph, prm.lam_min, prm.lam_max, scratch)
+    pos = h
+    for _ in range(n_old):
+        pos = pos - 1 if pos > 0 else L - 1
+        s1 += tf[i, ORING + 2 * pos]
+        s2 += tf[i, ORING + 2 * pos + 1]
+    u1sq, u2sq = update_row(tf, i, ex, ey, sigma, s1, s2, n_old, pi[PI_G_CONSISTENT] != 0,
+                            pi[PI_JOSEPH] != 0, pf[PF_LAM_MIN], pf[PF_LAM_MAX])
     if u1sq < 0.0:
         return  # singular innovation covariance: no update (the predict already happened)
-    ring[i, h, 0] = u1sq
-    ring[i, h, 1] = u2sq
-    ti[i, I_RHEAD] = (h + 1) % L
+    tf[i, ORING + 2 * h] = u1sq
+    tf[i, ORING + 2 * h + 1] = u2sq
+    ti[i, I_RHEAD] = h + 1 if h + 1 < L else 0
     if cnt < L:
         ti[i, I_RCOUNT] = cnt + 1
 
 
 @njit(cache=True)
-def _touch(ti, tf, x, P, patch, cell_head, free, live, sc, prm, i, ex, ey, sigma, t, k_global,
-           life, counts, reqs, patches):
+def _touch(ti, tf, grid, pi, pf, i, ex, ey, sigma, t):
     """Bookkeeping after a predict or predict+update of slot ``i`` with one event.
 
-    Returns True when it emitted a patch request.
+    Adds the event to the patch (centred on the post-filter position), counts it, refreshes
+    the gate. Returns an action code for the driver: ``> 0`` delete with that reason,
+    ``-1`` promote by the without-classifier rule, ``-2`` emit a patch request, ``-3`` apply
+    a rule verdict (buffered rule mode), ``-4`` both of the last two, 0 nothing.
     """
-    _patch_add(ti, x, patch, prm, i, ex, ey, sigma, t)
+    c = _round_half_away(ex - tf[i, IX_X] + 14.0)
+    r = _round_half_away(ey - tf[i, IX_Y] + 14.0)
+    if c >= 0 and r >= 0 and c < PATCH_SIZE and r < PATCH_SIZE:
+        k = OPATCH + PATCH_SIZE * r + c
+        if pi[PI_PATCH_PER_EVENT]:
+            # exact per-event forgetting: store sigma exp(alpha (t - tau)), rebase when large
+            age = (t - ti[i, I_PTAU]) * 1e-6 * pf[PF_PATCH_ALPHA]
+            if age > 30.0:
+                f = math.exp(-age)
+                for q in range(PATCH_SIZE * PATCH_SIZE):
+                    tf[i, OPATCH + q] *= f
+                ti[i, I_PTAU] = t
+                age = 0.0
+            tf[i, k] += sigma * math.exp(age)
+        else:
+            if ti[i, I_PN] == 0:
+                ti[i, I_PTAU] = t
+            tf[i, k] += sigma
+        ti[i, I_PN] += 1
     ti[i, I_NEV] += 1
     ti[i, I_NSINCE] += 1
-    reason = _state_check(x, P, prm, i)
+    reason = _state_check(tf, pi, pf, i)
     if reason != 0:
-        _delete(ti, x, cell_head, free, live, sc, i, t, reason, life, counts)
-        return False
-    _refresh_gate(ti, tf, x, cell_head, prm, i)
-    if prm.rule_mode and ti[i, I_STATUS] == CANDIDATE:
-        vx = x[i, IX_VX]
-        vy = x[i, IX_VY]
-        if P[i, 0, 0] < prm.rule_pvar and P[i, 1, 1] < prm.rule_pvar and \
-                x[i, IX_L1] < prm.rule_lam and x[i, IX_L2] < prm.rule_lam and \
-                ti[i, I_NEV] >= prm.rule_min_ev and \
-                math.sqrt(vx * vx + vy * vy) >= prm.rule_speed:
-            _promote(ti, tf, x, cell_head, sc, prm, i, t, R_RULE_ACCEPT, life, counts)
-    if ti[i, I_NSINCE] >= prm.patch_events:
+        return reason
+    _refresh_gate(ti, tf, grid, pi, pf, i)
+    buffered = pi[PI_RULE_BUFFERED] != 0
+    if pi[PI_RULE_MODE] and not buffered and ti[i, I_STATUS] == CANDIDATE and \
+            _rule_holds(ti, tf, pi, pf, i):
+        return -1
+    rule_due = pi[PI_RULE_MODE] and buffered and \
+        ti[i, I_NEV] % pi[PI_RULE_VERDICT_EVENTS] == 0
+    if ti[i, I_NSINCE] >= pi[PI_PATCH_EVENTS]:
         ti[i, I_NSINCE] = 0
-        if prm.emit_patches:
-            q = counts[C_REQ]
-            _patch_read(ti, patch, prm, i, patches[q])
-            reqs[q].track_id = ti[i, I_TID]
-            reqs[q].t_us = t
-            reqs[q].event_index = k_global
-            reqs[q].n_events = ti[i, I_NEV]
-            reqs[q].seq = ti[i, I_REQSEQ]
-            reqs[q].status = ti[i, I_STATUS]
-            ti[i, I_REQSEQ] += 1
-            counts[C_REQ] = q + 1
-            sc[SC_REQUESTS] += 1
-            return True
-    return False
+        if pi[PI_EMIT_PATCHES]:
+            return -4 if rule_due else -2
+    return -3 if rule_due else 0
+
+
+@njit(cache=True)
+def _rule_holds(ti, tf, pi, pf, i):
+    """The paper's without-classifier test: small position covariance, small blob, speed."""
+    vx = tf[i, IX_VX]
+    vy = tf[i, IX_VY]
+    return (tf[i, OP] < pf[PF_RULE_PVAR] and tf[i, OP + 11] < pf[PF_RULE_PVAR]
+            and tf[i, IX_L1] < pf[PF_RULE_LAM] and tf[i, IX_L2] < pf[PF_RULE_LAM]
+            and ti[i, I_NEV] >= pi[PI_RULE_MIN_EV]
+            and math.sqrt(vx * vx + vy * vy) >= pf[PF_RULE_SPEED])
+
+
+@njit(cache=True)
+def _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc):
+    q = counts[C_REQ]
+    _patch_read(ti, tf, pf, pi, i, patches[q])
+    reqs[q].track_id = ti[i, I_TID]
+    reqs[q].t_us = t
+    reqs[q].event_index = k_global
+    reqs[q].n_events = ti[i, I_NEV]
+    reqs[q].seq = ti[i, I_REQSEQ]
+    reqs[q].status = ti[i, I_STATUS]
+    ti[i, I_REQSEQ] += 1
+    counts[C_REQ] = q + 1
+    sc[SC_REQUESTS] += 1
 
 
 # ----------------------------------------------------------------------------- driver
 
 @njit(cache=True)
-def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request,
-               ti, tf, x, P, ring, patch, vbuf, cell_head, free, live,
-               sae_t, sae_init, flow, flow_set, sc, prm, vecs,
+def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, grid,
+               sae_t, sae_init, flow, flow_set, sc, pi, pf,
                samples, life, reqs, patches, assign, assign_offset, counts):
     """Process events ``start:stop`` of the given columns.
 
     Returns the index one past the last event fully processed; ``counts[3]`` says why it
     stopped (``STOP_*``). Output rows are appended to ``samples``, ``life``, ``reqs`` /
-    ``patches`` at positions ``counts[0..2]``; with ``prm.record_assign``, event ``k``'s
+    ``patches`` at positions ``counts[0..2]``; with ``record_assign``, event ``k``'s
     assignment goes to ``assign[k - assign_offset]``.
     """
-    p0 = vecs[0]
-    qdiag = vecs[1]
     cap_s = samples.shape[0]
     cap_l = life.shape[0]
     cap_r = reqs.shape[0]
-    mm = prm.max_matches
-    matched_v = np.empty(mm, np.int64)
-    matched_c = np.empty(mm, np.int64)
-    scratch = np.zeros((3, 10, 3))
-    overflow = prm.ncx * prm.ncy
-    pre2 = prm.pregate * prm.pregate
-    young2 = prm.young_r * prm.young_r
+    mm = pi[PI_MAX_MATCHES]
+    matched = np.empty(2 * mm, np.int64)   # valid matches in [0, mm), candidates in [mm, 2 mm)
+    cell = pi[PI_CELL_PX]
+    ncx = pi[PI_NCX]
+    ncy = pi[PI_NCY]
+    mcx = pi[PI_MCX]
+    mcy = pi[PI_MCY]
+    nfine = ncx * ncy
+    overflow = nfine + mcx * mcy
+    ccell = COARSE * cell
+    glive = pi[PI_G_LIVE]
+    pre2 = pf[PF_PREGATE] * pf[PF_PREGATE]
+    young2 = pf[PF_YOUNG_R] * pf[PF_YOUNG_R]
+    young_ev = pi[PI_YOUNG_EVENTS]
+    gate_thr = pf[PF_GATE_THR]
+    cand_thr = pf[PF_CAND_THR]
+    gate_euclid = pi[PI_GATE_EUCLID] != 0
+    refresh = pi[PI_REFRESH_MODE]
+    sample_us = pi[PI_SAMPLE_US]
+    eval_us = pi[PI_EVAL_US]
+    record = pi[PI_RECORD_ASSIGN] != 0
     counts[3] = STOP_DONE
     k = start
     while k < stop:
         t = ev_t[k]
         if sc[SC_STARTED] == 0:
-            sc[SC_NEXT_SAMPLE] = (t // prm.sample_us + 1) * prm.sample_us
-            sc[SC_NEXT_EVAL] = (t // prm.eval_us + 1) * prm.eval_us
+            sc[SC_NEXT_SAMPLE] = (t // sample_us + 1) * sample_us
+            sc[SC_NEXT_EVAL] = (t // eval_us + 1) * eval_us
             sc[SC_STARTED] = 1
         # 1. ticks due before this event, in time order (evaluation first on a tie)
-        while True:
+        while sc[SC_NEXT_EVAL] <= t or sc[SC_NEXT_SAMPLE] <= t:
             ne = sc[SC_NEXT_EVAL]
             ns = sc[SC_NEXT_SAMPLE]
             if ne <= t and ne <= ns:
                 if cap_l - counts[C_LIFE] < sc[SC_N_LIVE] + 8:
                     counts[3] = STOP_LIFE_FULL
                     return k
-                _evaluate(ti, tf, x, cell_head, free, live, sc, prm, ne, life, counts)
+                _evaluate(ti, tf, grid, sc, pi, pf, ne, life, counts)
                 if sc[SC_N_LIVE] == 0:
-                    sc[SC_NEXT_EVAL] = (t // prm.eval_us + 1) * prm.eval_us
+                    sc[SC_NEXT_EVAL] = (t // eval_us + 1) * eval_us
                 else:
-                    sc[SC_NEXT_EVAL] = ne + prm.eval_us
-            elif ns <= t:
-                if sc[SC_N_LIVE] == 0:
-                    sc[SC_NEXT_SAMPLE] = (t // prm.sample_us + 1) * prm.sample_us
-                    continue
+                    sc[SC_NEXT_EVAL] = ne + eval_us
+            elif sc[SC_N_LIVE] == 0:
+                sc[SC_NEXT_SAMPLE] = (t // sample_us + 1) * sample_us
+            else:
                 if cap_s - counts[C_SAMPLES] < sc[SC_N_LIVE]:
                     counts[3] = STOP_SAMPLES_FULL
                     return k
-                emit_samples(ti, tf, x, P, live, sc, ns, samples, counts)
-                sc[SC_NEXT_SAMPLE] = ns + prm.sample_us
-            else:
-                break
+                emit_samples(ti, tf, grid, sc, pi, ns, samples, counts)
+                sc[SC_NEXT_SAMPLE] = ns + sample_us
         if cap_l - counts[C_LIFE] < mm + 8:
             counts[3] = STOP_LIFE_FULL
             return k
@@ -692,82 +784,88 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request,
         best_vd = np.inf
         best_c = -1
         best_cd = np.inf
-        cx = xi // prm.cell_px
-        cy = yi // prm.cell_px
-        for pass_ in range(10):
+        cx = xi // cell
+        cy = yi // cell
+        mx = xi // ccell
+        my = yi // ccell
+        for pass_ in range(19):
+            # 3 x 3 fine cells, 3 x 3 coarse cells, then the overflow list
             if pass_ < 9:
                 gx = cx + (pass_ % 3) - 1
                 gy = cy + (pass_ // 3) - 1
-                if gx < 0 or gy < 0 or gx >= prm.ncx or gy >= prm.ncy:
+                if gx < 0 or gy < 0 or gx >= ncx or gy >= ncy:
                     continue
-                i = cell_head[gy * prm.ncx + gx]
+                i = grid[gy * ncx + gx]
+            elif pass_ < 18:
+                gx = mx + ((pass_ - 9) % 3) - 1
+                gy = my + ((pass_ - 9) // 3) - 1
+                if gx < 0 or gy < 0 or gx >= mcx or gy >= mcy:
+                    continue
+                i = grid[nfine + gy * mcx + gx]
             else:
-                i = cell_head[overflow]
+                i = grid[overflow]
             while i >= 0:
-                rx = ex - sig * x[i, IX_DX] - x[i, IX_X]
-                ry = ey - sig * x[i, IX_DY] - x[i, IX_Y]
+                rx = ex - sig * tf[i, IX_DX] - tf[i, IX_X]
+                ry = ey - sig * tf[i, IX_DY] - tf[i, IX_Y]
                 d2 = rx * rx + ry * ry
                 st = ti[i, I_STATUS]
                 if st == VALID:
                     if d2 < best_vd or (d2 == best_vd and ti[i, I_TID] < ti[best_v, I_TID]):
                         best_vd = d2
                         best_v = i
-                else:
-                    if d2 < best_cd or (d2 == best_cd and ti[i, I_TID] < ti[best_c, I_TID]):
-                        best_cd = d2
-                        best_c = i
+                elif d2 < best_cd or (d2 == best_cd and ti[i, I_TID] < ti[best_c, I_TID]):
+                    best_cd = d2
+                    best_c = i
                 if d2 <= pre2:
                     if st == VALID:
-                        if prm.gate_euclid:
-                            g = math.exp(-prm.euc_alpha * (t - ti[i, I_TLAST]) * 1e-6)
-                            r = g * tf[i, F_ER] + (1.0 - g) * 2.5 * max(x[i, IX_L1], x[i, IX_L2])
-                            if r < prm.euc_min_r:
-                                r = prm.euc_min_r
+                        if gate_euclid:
+                            g = math.exp(-pf[PF_EUC_ALPHA] * (t - ti[i, I_TLAST]) * 1e-6)
+                            r = g * tf[i, F_ER] + (1.0 - g) * 2.5 * max(tf[i, IX_L1], tf[i, IX_L2])
+                            if r < pf[PF_EUC_MIN_R]:
+                                r = pf[PF_EUC_MIN_R]
                             tf[i, F_ER] = r
                             hit = d2 < r * r
                         else:
                             m = tf[i, F_GA] * rx * rx + 2.0 * tf[i, F_GB] * rx * ry + \
                                 tf[i, F_GC] * ry * ry
-                            hit = m < prm.gate_thr
+                            hit = m < gate_thr
                         if hit and nv < mm:
-                            matched_v[nv] = i
+                            matched[nv] = i
                             nv += 1
                     elif nv == 0:
-                        if ti[i, I_NEV] > prm.young_events:
+                        if ti[i, I_NEV] > young_ev:
                             m = tf[i, F_GA] * rx * rx + 2.0 * tf[i, F_GB] * rx * ry + \
                                 tf[i, F_GC] * ry * ry
-                            hit = m < prm.cand_thr
+                            hit = m < cand_thr
                         else:
                             hit = d2 < young2
                         if hit and nc < mm:
-                            matched_c[nc] = i
+                            matched[mm + nc] = i
                             nc += 1
                 i = ti[i, I_NXT]
 
-        if prm.refresh_mode == 2:
+        if refresh == 2:
             # global nearest: every live track, no distance limit (reference behaviour)
             best_v = -1
             best_vd = np.inf
             best_c = -1
             best_cd = np.inf
             for j in range(sc[SC_N_LIVE]):
-                i = live[j]
-                rx = ex - sig * x[i, IX_DX] - x[i, IX_X]
-                ry = ey - sig * x[i, IX_DY] - x[i, IX_Y]
+                i = grid[glive + j]
+                rx = ex - sig * tf[i, IX_DX] - tf[i, IX_X]
+                ry = ey - sig * tf[i, IX_DY] - tf[i, IX_Y]
                 d2 = rx * rx + ry * ry
                 if ti[i, I_STATUS] == VALID:
                     if d2 < best_vd or (d2 == best_vd and ti[i, I_TID] < ti[best_v, I_TID]):
                         best_vd = d2
                         best_v = i
-                else:
-                    if d2 < best_cd or (d2 == best_cd and ti[i, I_TID] < ti[best_c, I_TID]):
-                        best_cd = d2
-                        best_c = i
+                elif d2 < best_cd or (d2 == best_cd and ti[i, I_TID] < ti[best_c, I_TID]):
+                    best_cd = d2
+                    best_c = i
 
         # 3. update / predict-only / detection
         produced = False
         assigned = 0
-        nearest = -1
         if nv > 0:
             nearest = best_v
         elif nc > 0:
@@ -776,55 +874,75 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request,
             nearest = best_c
         else:
             nearest = best_v
-        if nv == 1 or (nv == 0 and nc == 1):
-            i = matched_v[0] if nv == 1 else matched_c[0]
-            _predict(ti, tf, x, P, prm, qdiag, i, t)
-            _update(ti, x, P, ring, prm, i, ex, ey, sig, scratch)
-            sc[SC_UPDATES] += 1
-            assigned = ti[i, I_TID]
-            if _touch(ti, tf, x, P, patch, cell_head, free, live, sc, prm, i, ex, ey, sig, t,
-                      k_global, life, counts, reqs, patches):
-                produced = True
-        elif nv > 1 or nc > 1:
-            # ambiguous: predict-only on every matched track (coasting through interactions)
-            assigned = -1
-            sc[SC_PREDICT_ONLY] += 1
-            nm = nv if nv > 0 else nc
+        nm = nv if nv > 0 else nc
+        base = 0 if nv > 0 else mm
+        # handle several matched tracks in track-id order, so that the grid layout never
+        # changes the order of the rows they produce (insertion sort, nm is small)
+        for a in range(base + 1, base + nm):
+            v = matched[a]
+            b = a - 1
+            while b >= base and ti[matched[b], I_TID] > ti[v, I_TID]:
+                matched[b + 1] = matched[b]
+                b -= 1
+            matched[b + 1] = v
+        if nm >= 1:
+            single = nm == 1
+            if single:
+                sc[SC_UPDATES] += 1
+                assigned = ti[matched[base], I_TID]
+            else:
+                # ambiguous: predict-only on every matched track (coasting through crossings)
+                sc[SC_PREDICT_ONLY] += 1
+                assigned = -1
             for j in range(nm):
-                i = matched_v[j] if nv > 0 else matched_c[j]
+                i = matched[base + j]
                 if ti[i, I_STATUS] == EMPTY:
                     continue
-                _predict(ti, tf, x, P, prm, qdiag, i, t)
-                if _touch(ti, tf, x, P, patch, cell_head, free, live, sc, prm, i, ex, ey, sig,
-                          t, k_global, life, counts, reqs, patches):
-                    produced = True
+                _predict(ti, tf, pi, pf, i, t)
+                if single:
+                    _update(ti, tf, pi, pf, i, ex, ey, sig)
+                act = _touch(ti, tf, grid, pi, pf, i, ex, ey, sig, t)
+                if act > 0:
+                    _delete(ti, tf, grid, sc, pi, i, t, act, life, counts)
+                elif act == -1:
+                    _promote(ti, tf, grid, sc, pi, pf, i, t, R_RULE_ACCEPT, life, counts)
+                else:
+                    if act == -2 or act == -4:
+                        _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc)
+                        produced = True
+                    if act == -3 or act == -4:
+                        ok = _rule_holds(ti, tf, pi, pf, i)
+                        _apply_verdict(ti, tf, grid, sc, pi, pf, i, ti[i, I_TID],
+                                       1.0 if ok else 0.0, t, life, counts)
         else:
             sc[SC_UNASSOCIATED] += 1
-            if prm.det_enabled and (prm.sae_pol == 0 or (prm.sae_pol > 0) == (sig > 0)):
+            pol = pi[PI_SAE_POL]
+            if pi[PI_DET_ENABLED] and (pol == 0 or (pol > 0) == (sig > 0)):
                 sae_t[yi, xi] = t
                 sae_init[yi, xi] = 1
                 sc[SC_N_UNASSOC] += 1
-                if sc[SC_N_UNASSOC] >= prm.cadence:
+                if sc[SC_N_UNASSOC] >= pi[PI_CADENCE]:
                     sc[SC_N_UNASSOC] = 0
-                    if sc[SC_N_LIVE] < prm.max_tracks:
+                    if sc[SC_N_LIVE] < pi[PI_MAX_TRACKS]:
                         sc[SC_DETECT_ATTEMPTS] += 1
                         fired, fvx, fvy = detector_event(
-                            sae_t, sae_init, flow, flow_set, xi, yi, t, prm.half, prm.alpha_s,
-                            prm.min_contrib, prm.min_active, prm.det_thr, prm.min_aniso)
+                            sae_t, sae_init, flow, flow_set, xi, yi, t, pi[PI_HALF],
+                            pf[PF_ALPHA_S], pi[PI_MIN_CONTRIB], pi[PI_MIN_ACTIVE], pf[PF_DET_THR],
+                            pf[PF_MIN_ANISO])
                         if fired:
                             vx0 = 0.0
                             vy0 = 0.0
-                            if prm.init_flow_vel:
-                                vx0 = fvx * prm.init_speed
-                                vy0 = fvy * prm.init_speed
-                            _create(ti, tf, x, P, patch, vbuf, cell_head, free, live, sc, prm,
-                                    p0, t, ex, ey, vx0, vy0, R_DETECTED, life, counts)
+                            if pi[PI_INIT_FLOW_VEL]:
+                                vx0 = fvx * pf[PF_INIT_SPEED]
+                                vy0 = fvy * pf[PF_INIT_SPEED]
+                            _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx0, vy0, R_DETECTED,
+                                    life, counts)
 
         # 4. nearest-track clock refresh (reference §6.4), without propagating the state
-        if prm.refresh_mode != 0 and nearest >= 0 and ti[nearest, I_STATUS] != EMPTY:
+        if refresh != 0 and nearest >= 0 and ti[nearest, I_STATUS] != EMPTY:
             ti[nearest, I_TLAST] = t
 
-        if prm.record_assign:
+        if record:
             assign[k - assign_offset] = assigned
         sc[SC_EVENT_INDEX] = k_global + 1
         sc[SC_LAST_T] = t

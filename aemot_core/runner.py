@@ -93,11 +93,33 @@ def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classi
         n_in = int(chunk.shape[0])
         cols = tracker.prepare(chunk)
         n = cols.t.shape[0]
+        keep_idx = None if cols.keep is None else np.flatnonzero(cols.keep)
+        in_pos = 0
+
+        def to_input(upd: TrackUpdates, a: int, b: int) -> TrackUpdates:
+            # express a segment of accepted events [a, b) in input events (drops = -2)
+            nonlocal in_pos
+            if keep_idx is None:
+                return upd
+            end = n_in if b >= n else int(keep_idx[b - 1]) + 1 if b > a else in_pos
+            if upd.assignments is not None:
+                full = np.full(end - in_pos, -2, np.int64)
+                full[keep_idx[a:b] - in_pos] = upd.assignments
+                upd.assignments = full
+            upd.n_events = end - in_pos
+            in_pos = end
+            return upd
+
         pos = 0
+        if n == 0 and keep_idx is not None:
+            emit(to_input(TrackUpdates(assignments=np.zeros(0, np.int64)
+                                       if tracker.config.output.record_assignments else None),
+                          0, 0))
         while pos < n:
+            start = pos
             if D == 0:
                 upd, pos = tracker.process_columns(cols, pos, n, stop_on_request=True)
-                emit(upd)
+                emit(to_input(upd, start, pos))
                 if upd.requests.shape[0]:
                     stats.requests += upd.requests.shape[0]
                     pend_r.append(upd.requests)
@@ -108,7 +130,7 @@ def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classi
             boundary = (g // D + 1) * D
             end = min(n, pos + (boundary - g))
             upd, pos = tracker.process_columns(cols, pos, end, stop_on_request=False)
-            emit(upd)
+            emit(to_input(upd, start, pos))
             if upd.requests.shape[0]:
                 stats.requests += upd.requests.shape[0]
                 pend_r.append(upd.requests)

@@ -29,7 +29,7 @@ from aemot_core.outputs import (
 from aemot_core.tracks import (
     SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS, SC_EVENT_INDEX, SC_LAST_T,
     SC_N_LIVE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
-    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, grid_shape, make_scalars, make_track_bank,
+    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, COARSE, grid_shape, make_scalars, make_track_bank,
 )
 from aemot_core.validate import DropCounts, EventColumns, check_events
 
@@ -128,6 +128,8 @@ def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, 
         rule_speed=float(v.rule_min_speed_px_per_s), rule_min_ev=int(v.rule_min_events),
         emit_patches=bool(emit), sample_us=int(o.sample_us),
         record_assign=bool(o.record_assignments),
+        rule_buffered=v.rule_promotion == "buffered",
+        rule_verdict_events=int(v.rule_verdict_events),
     )
     vecs = np.array([
         [f.var_pos_px2, f.var_pos_px2, f.var_vel_px2_per_s2, f.var_vel_px2_per_s2,
@@ -183,6 +185,11 @@ class Tracker:
                                      config.validation.buffer_size, self.width, self.height,
                                      config.association.grid_cell_px)
         self._sc = make_scalars(cap)
+        b = self._bank
+        mcx, mcy = grid_shape(self.width, self.height,
+                              config.association.grid_cell_px * COARSE)
+        self._pi, self._pf = K.pack_params(self._prm, self._vecs[0], self._vecs[1],
+                                           b.n_cells + 1, b.n_cells + 1 + cap, mcx, mcy)
         self._samples = np.zeros(max(65536, 4 * cap), SAMPLE_DTYPE)
         self._life = np.zeros(max(8192, 4 * cap + 1024), LIFECYCLE_DTYPE)
         rcap = max(256, 4 * config.association.max_matches)
@@ -262,8 +269,9 @@ class Tracker:
         pos = start
         while True:
             self._counts[:] = 0
+            b = self._bank
             new_pos = K.run_events(cols.x, cols.y, cols.p, cols.t, pos, stop, stop_on_request,
-                                   *self._bank, *self._maps, self._sc, self._prm, self._vecs,
+                                   b.ti, b.tf, b.grid, *self._maps, self._sc, self._pi, self._pf,
                                    self._samples, self._life, self._reqs, self._patches,
                                    assign, start, self._counts)
             parts.append(self._drain())
@@ -306,8 +314,8 @@ class Tracker:
         t_now = self.t_us if self.t_us is not None else 0
         self._counts[:] = 0
         b = self._bank
-        K.apply_verdicts(b.ti, b.tf, b.x, b.vbuf, b.cell_head, b.free, b.live, self._sc,
-                         self._prm, ids, probs, t_now, self._life, self._counts)
+        K.apply_verdicts(b.ti, b.tf, b.grid, self._sc, self._pi, self._pf, ids, probs, t_now,
+                         self._life, self._counts)
         return TrackUpdates(lifecycle=self._life[: int(self._counts[1])].copy())
 
     # ------------------------------------------------------------------ inspection
@@ -317,7 +325,7 @@ class Tracker:
         out = np.zeros(n, SAMPLE_DTYPE)
         counts = np.zeros(4, np.int64)
         b = self._bank
-        K.emit_samples(b.ti, b.tf, b.x, b.P, b.live, self._sc, self.t_us or 0, out, counts)
+        K.emit_samples(b.ti, b.tf, b.grid, self._sc, self._pi, self.t_us or 0, out, counts)
         return out[np.argsort(out["track_id"], kind="stable")]
 
     def live_patch(self, track_id: int) -> np.ndarray | None:

@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from aemot_core.ekf import OP, OX, ROW_LEN
 from aemot_core.outputs import PATCH_SIZE
 
 # indices into the int64 scalar array ``sc``
@@ -61,34 +62,36 @@ I_PRV = 15       # previous slot in the cell list
 I_LIVEPOS = 16   # position in the live list
 N_TI = 17
 
-# columns of the per-track float64 table ``tf``
-F_DTMEAN = 0     # s, EMA of the inter-event time; < 0 = unset
-F_GA = 1         # gate quadratic form e'Me: M11
-F_GB = 2         # M12
-F_GC = 3         # M22
-F_GR = 4         # px, bounding radius of the gate + |Δ|
-F_ER = 5         # px, dynamic Euclidean radius (gate = 'euclidean')
-N_TF = 6
+# columns of the per-track float64 table ``tf`` (one row per track): the EKF row of
+# :mod:`aemot_core.ekf` (state, covariance, scratch) followed by the track's other floats.
+F_DTMEAN = ROW_LEN + 0   # s, EMA of the inter-event time; < 0 = unset
+F_GA = ROW_LEN + 1       # gate quadratic form e'Me: M11
+F_GB = ROW_LEN + 2       # M12
+F_GC = ROW_LEN + 3       # M22
+F_GR = ROW_LEN + 4       # px, bounding radius of the gate + |Δ|
+F_ER = ROW_LEN + 5       # px, dynamic Euclidean radius (gate = 'euclidean')
+OPATCH = ROW_LEN + 6     # intensity patch J, 28 x 28 row-major
+ORING = OPATCH + PATCH_SIZE * PATCH_SIZE   # ring buffer: (u1², u2²) pairs
+N_TF_FIXED = ORING
+
+# the verdict FIFO lives in ``ti`` after the scalar columns
+OV = N_TI
 
 
 class TrackBank(NamedTuple):
-    """Per-track arrays (N = capacity, L = ring length, B = verdict buffer size).
+    """Per-track state in three arrays (N = capacity, L = ring length, B = verdict buffer size).
 
-    Scalars per track are packed into two tables (``ti`` int64, ``tf`` float64, columns
-    ``I_*`` / ``F_*``) because numba reference-counts every array of a tuple it passes around:
-    a handful of arrays passed individually is ~50x cheaper per call than a tuple of thirty.
+    numba reference-counts every array passed to a function call, at every call: a helper
+    taking fourteen arrays costs ~0.2 µs a call. So per-track state is packed into one int64
+    table ``ti`` (columns ``I_*``, then the verdict FIFO at ``OV``), one float64 table ``tf``
+    (EKF row, then ``F_*``, the patch at ``OPATCH`` and the ring at ``ORING``), and one int64
+    ``grid`` vector (cell heads, free stack, live list). The properties below are views.
     """
 
-    ti: np.ndarray         # int64 (N, N_TI)
-    tf: np.ndarray         # float64 (N, N_TF)
-    x: np.ndarray          # float64 (N, 10) EKF state
-    P: np.ndarray          # float64 (N, 10, 10) covariance
-    ring: np.ndarray       # float64 (N, L, 2) body-frame squared residuals u1², u2²
-    patch: np.ndarray      # float64 (N, 28, 28) intensity patch J
-    vbuf: np.ndarray       # int8 (N, B) verdict FIFO (0/1)
-    cell_head: np.ndarray  # int64 (n_cells + 1,) first slot per cell; last = overflow list
-    free: np.ndarray       # int64 (N,) free-slot stack
-    live: np.ndarray       # int64 (N,) compact list of live slots
+    ti: np.ndarray     # int64 (N, N_TI + B)
+    tf: np.ndarray     # float64 (N, ORING + 2 L)
+    grid: np.ndarray   # int64 (n_cells + 1 + 2 N,)
+    n_cells: int
 
     @property
     def status(self) -> np.ndarray:
@@ -98,37 +101,73 @@ class TrackBank(NamedTuple):
     def tid(self) -> np.ndarray:
         return self.ti[:, I_TID]
 
+    @property
+    def x(self) -> np.ndarray:
+        return self.tf[:, OX:OX + 10]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.tf[:, OP:OP + 100].reshape(-1, 10, 10)
+
+    @property
+    def patch(self) -> np.ndarray:
+        return self.tf[:, OPATCH:ORING].reshape(-1, PATCH_SIZE, PATCH_SIZE)
+
+    @property
+    def ring(self) -> np.ndarray:
+        return self.tf[:, ORING:].reshape(self.tf.shape[0], -1, 2)
+
+    @property
+    def vbuf(self) -> np.ndarray:
+        return self.ti[:, OV:]
+
+    @property
+    def cell_head(self) -> np.ndarray:
+        return self.grid[: self.n_cells + 1]
+
+    @property
+    def free(self) -> np.ndarray:
+        n = self.ti.shape[0]
+        return self.grid[self.n_cells + 1: self.n_cells + 1 + n]
+
+    @property
+    def live(self) -> np.ndarray:
+        n = self.ti.shape[0]
+        return self.grid[self.n_cells + 1 + n:]
+
+
+#: the coarse grid's cell is this many fine cells wide
+COARSE = 4
+
 
 def grid_shape(width: int, height: int, cell_px: int) -> tuple[int, int]:
-    """Number of grid cells along x and y."""
+    """Number of fine grid cells along x and y."""
     return (width + cell_px - 1) // cell_px, (height + cell_px - 1) // cell_px
+
+
+def n_grid_cells(width: int, height: int, cell_px: int) -> int:
+    """Fine plus coarse cells (the overflow list is the next index)."""
+    ncx, ncy = grid_shape(width, height, cell_px)
+    mcx, mcy = grid_shape(width, height, cell_px * COARSE)
+    return ncx * ncy + mcx * mcy
 
 
 def make_track_bank(capacity: int, ring_len: int, buffer_size: int, width: int, height: int,
                     cell_px: int) -> TrackBank:
     """Allocate an empty track bank (all slots free)."""
     n = capacity
-    ncx, ncy = grid_shape(width, height, cell_px)
-    ti = np.zeros((n, N_TI), np.int64)
+    n_cells = n_grid_cells(width, height, cell_px)
+    ti = np.zeros((n, N_TI + buffer_size), np.int64)
     ti[:, I_CELL] = -1
     ti[:, I_NXT] = -1
     ti[:, I_PRV] = -1
     ti[:, I_LIVEPOS] = -1
-    tf = np.zeros((n, N_TF), np.float64)
+    tf = np.zeros((n, ORING + 2 * ring_len), np.float64)
     tf[:, F_DTMEAN] = -1.0
-    return TrackBank(
-        ti=ti,
-        tf=tf,
-        x=np.zeros((n, 10), np.float64),
-        P=np.zeros((n, 10, 10), np.float64),
-        ring=np.zeros((n, ring_len, 2), np.float64),
-        patch=np.zeros((n, PATCH_SIZE, PATCH_SIZE), np.float64),
-        vbuf=np.zeros((n, buffer_size), np.int8),
-        cell_head=np.full(ncx * ncy + 1, -1, np.int64),
-        # pop from the end: slot 0 is used first
-        free=np.arange(n - 1, -1, -1, dtype=np.int64),
-        live=np.full(n, -1, np.int64),
-    )
+    grid = np.full(n_cells + 1 + 2 * n, -1, np.int64)
+    # free stack (pop from the end: slot 0 is used first)
+    grid[n_cells + 1: n_cells + 1 + n] = np.arange(n - 1, -1, -1, dtype=np.int64)
+    return TrackBank(ti=ti, tf=tf, grid=grid, n_cells=n_cells)
 
 
 def make_scalars(capacity: int) -> np.ndarray:

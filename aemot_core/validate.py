@@ -112,14 +112,29 @@ def check_events(events: np.ndarray, width: int, height: int, last_t: int | None
             f"event {index_offset + i} (row {i} of this batch) is outside the "
             f"{width}x{height} sensor or not on a pixel: x={xs[i]!r}, y={ys[i]!r}; check "
             f"--width/--height (the sensor size) or use on_invalid='drop'")
-    t64 = tf.astype(np.int64) if tf.dtype.kind != "i" or tf.dtype != np.int64 else tf
+
     if ts.dtype.kind == "f":
         frac = ~bad_finite & (ts != np.floor(np.where(bad_finite, 0, ts)))
         if frac.any() and policy == "raise":
             i = _first(frac)
             raise InputError(f"event {index_offset + i}: timestamp {ts[i]!r} is not a whole "
                              f"number of microseconds; convert t to integer µs")
+    # timestamps must fit int64 µs (e.g. a float 1e30 or a uint64 >= 2**63 would wrap)
+    if ts.dtype.kind == "f" or (ts.dtype.kind == "u" and ts.dtype.itemsize >= 8):
+        with np.errstate(invalid="ignore"):
+            big = ~bad_finite & ((np.where(bad_finite, 0, ts) > 2.0 ** 62)
+                                 | (np.where(bad_finite, 0, ts) < -(2.0 ** 62)))
+        if big.any():
+            if policy == "raise":
+                i = _first(big)
+                raise InputError(
+                    f"event {index_offset + i} (row {i} of this batch): timestamp {ts[i]!r} is "
+                    f"outside the int64 microsecond range; t must be integer µs (check the time "
+                    f"unit) or use on_invalid='drop'")
+            bad_range = bad_range | big
+            tf = np.where(big, 0, tf)
     ok = ~(bad_finite | bad_range)
+    t64 = tf.astype(np.int64) if tf.dtype != np.int64 else tf
     # time order: compare each event with the running maximum of accepted earlier events
     start = np.iinfo(np.int64).min if last_t is None else int(last_t)
     t_ok = np.where(ok, t64, np.iinfo(np.int64).min)

@@ -15,7 +15,13 @@ W, H = 200, 150
 
 
 def make_config(**sections) -> AemotConfig:
-    """Bee defaults with nested overrides, e.g. ``make_config(validation={"mode": "rule"})``."""
+    """Bee defaults with nested overrides, e.g. ``make_config(validation={"mode": "rule"})``.
+
+    The rule-mode promotion is pinned to the reference's immediate rule (the tests were written
+    for it and use short streams); the measured default ("buffered") is tested on its own.
+    """
+    sections = {k: dict(v) for k, v in sections.items()}
+    sections.setdefault("validation", {}).setdefault("rule_promotion", "immediate")
     return load_config(overrides=sections)
 
 

@@ -78,10 +78,11 @@ def test_defaults_are_the_reference_bee_configuration():
             m.min_events_for_timeout, m.max_lambda_ratio) == (10, 5, 10, 50, 25, 10, 10)
     assert (v.patch_events, v.buffer_size, v.threshold, v.patch_decay_per_s,
             v.rule_max_pos_var_px2, v.rule_max_lambda_px) == (50, 15, 0.9, 50, 15, 3)
-    # REF choices of the documented options
+    # REF choices of the documented options, except where a measured default differs
+    # (config.py: nearest_clock_refresh "off" = PAPER, rule_promotion "buffered")
     assert (a.mahalanobis_form, f.velocity_noise, a.nearest_clock_refresh, d.initial_velocity,
-            v.candidate_reject, f.g_count) == ("inverse", "aligned_reference", "global", "zero",
-                                               "majority", "reference")
+            v.candidate_reject, f.g_count, v.rule_promotion) == (
+        "inverse", "aligned_reference", "off", "zero", "majority", "reference", "buffered")
 
 
 FILE_BODY = {
@@ -165,9 +166,6 @@ def test_emit_patches_follows_mode(mode, emit, expect):
     assert upd.patches.shape[0] == upd.requests.shape[0]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: the unknown-key message (config._format_validation_error) tells the user to run "
-    "`aemot config --show`, but there is no `config` command (no cmd_config.py)."))
 def test_unknown_key_remedy_names_an_existing_command():
     from aemot_core.cli import main
 

@@ -83,12 +83,6 @@ def test_bad_batch_raises_input_error_and_leaves_state(name):
     assert tr.stats == ref.stats
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: timestamps outside the int64 range are not validated: validate.check_events casts "
-    "t with astype(int64) unchecked, so float t=1e30 emits 'RuntimeWarning: invalid value "
-    "encountered in cast' (an exception under filterwarnings=error) and otherwise becomes "
-    "INT64_MIN, and uint64 t >= 2**63 wraps negative; both end as a misleading 'goes back in "
-    "time: t=-9223372036854775...' instead of naming the value."))
 @pytest.mark.parametrize("kind", ["float_1e30", "uint64_2_63"])
 def test_timestamp_beyond_int64_is_named(kind):
     """A timestamp that does not fit int64 µs is reported as such, with its value and row."""

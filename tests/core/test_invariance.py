@@ -138,11 +138,6 @@ def test_grid_cell_size_does_not_change_results(assoc):
             np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: when one event is inside several gates (predict-only), kernel.run_events handles the "
-    "matched tracks in grid-scan order, so the order of the patch requests they emit on that "
-    "event (and of any lifecycle rows) depends on grid_cell_px, contradicting 'the grid never "
-    "changes results'. Sort the matched slots (by track id) before use."))
 def test_grid_cell_size_does_not_change_request_order():
     """As above, but the request order itself must not depend on the grid. patch_events = 1
     makes every touched track request on every event, so each ambiguous event emits several
@@ -250,7 +245,9 @@ def _cli_track(event_file, out_dir, name, *extra):
     life = out_dir / f"{name}_life.csv"
     res = CliRunner().invoke(aemot_main, ["track", str(event_file), "-o", str(out), "--width",
                                           str(W), "--height", str(H), "--lifecycle", str(life),
-                                          "--no-progress", *extra], catch_exceptions=False)
+                                          "--no-progress", "--set",
+                                          "validation.rule_promotion=immediate", *extra],
+                       catch_exceptions=False)
     assert res.exit_code == 0, res.output
     return out.read_bytes(), life.read_bytes()
 
@@ -284,11 +281,6 @@ def test_cli_track_with_classifier_model_is_deterministic(event_file, tmp_path):
     assert b"classifier_" in a[1], "verdicts must have promoted or rejected something"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: run_offline ignores validation drops in what it emits: it calls "
-    "Tracker.process_columns directly, so with on_invalid='drop' its TrackUpdates carry "
-    "assignments per *accepted* event and n_events = accepted events, whereas TrackUpdates "
-    "documents assignments 'per input event ... -2 = dropped' (as Tracker.process does)."))
 def test_run_offline_assignments_per_input_event_with_drops():
     """run_offline + on_invalid='drop' + record_assignments: one assignment per input event,
     -2 on dropped rows, the same as Tracker.process."""

@@ -1,0 +1,80 @@
+"""Parameter sweep on one simulated scene: precision / recall / speed per configuration.
+
+Usage::
+
+    python benchmarks/sweep.py SCENE_DIR [--duration-s 1.5] [--mode rule|classifier] \
+        '{"association": {"nearest_clock_refresh": "off"}}' '{...}' ...
+
+Each JSON argument is a nested override of the ``bees`` configuration. Prints one line per
+configuration: precision, recall (paper metric, ``aemot eval``), MOTA, IDF1, false tracks,
+and the tracker's CPU throughput. Used to choose the defaults documented in
+``aemot_core/config.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from aemot_core.config import load_config  # noqa: E402
+from aemot_core.evaluate import evaluate  # noqa: E402
+from aemot_core.runner import run_offline  # noqa: E402
+from aemot_core.sim import read_scene  # noqa: E402
+from aemot_core.tracker import Tracker  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene")
+    ap.add_argument("overrides", nargs="*", default=["{}"])
+    ap.add_argument("--duration-s", type=float, default=None)
+    ap.add_argument("--mode", choices=["rule", "classifier"], default="rule")
+    args = ap.parse_intermixed_args()
+    scene = read_scene(args.scene)
+    ev = scene.events
+    if args.duration_s:
+        t_end = ev["t"][0] + int(args.duration_s * 1e6)
+        n = int(np.searchsorted(ev["t"], t_end))
+        scene = type(scene)(**{**scene.__dict__, "events": ev[:n], "labels": scene.labels[:n]}) \
+            if hasattr(scene, "__dict__") else scene
+        ev = ev[:n]
+    classify = None
+    thr = None
+    if args.mode == "classifier":
+        from aemot_core.classifier import PatchClassifier
+        clf = PatchClassifier()
+        classify, thr = clf.predict, clf.threshold
+    for ov in args.overrides:
+        o = json.loads(ov)
+        o.setdefault("validation", {})["mode"] = args.mode
+        if thr is not None:
+            o["validation"].setdefault("threshold", thr)
+        cfg = load_config(overrides=o)
+        tr = Tracker(cfg, scene.meta["width"], scene.meta["height"])
+        rows = []
+        t0 = time.process_time()
+        run_offline(tr, [ev[i:i + 500_000] for i in range(0, len(ev), 500_000)],
+                    classify=classify, verdict_delay_events=1000,
+                    on_updates=lambda u: rows.append(u.samples[u.samples["status"] == 2]))
+        cpu = time.process_time() - t0
+        tracks = np.concatenate(rows) if rows else np.zeros(0)
+        res = evaluate(scene, tracks)
+        p = res["paper"] if "paper" in res else res
+        print(json.dumps({"cfg": o, "precision": round(p["precision"]["mean"], 3),
+                          "recall": round(p["recall"]["mean"], 3),
+                          "false": round(p["false_tracks"]["mean"], 1),
+                          "true": round(p["true_tracks"]["mean"], 1),
+                          "Mev_s_cpu": round(len(ev) / cpu / 1e6, 2),
+                          "created": tr.stats["created"]}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
