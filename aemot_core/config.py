@@ -150,6 +150,7 @@ class ValidationConfig(_Model):
         "Default 'buffered': on the simulated swarm (benchmarks/sweep.py) it lifts precision "
         "from 0.62 to 0.99 at recall 0.73 (immediate: 0.86).")
     rule_verdict_events: int = Field(20, ge=1, description="Events between two rule verdicts ('buffered').")
+    classifier_and_rule: bool = Field(False, description="classifier mode: a verdict is positive only when the classifier says so and the rule holds (prior knowledge of the object's size and position certainty).")
     emit_patches: Literal["auto", "always", "never"] = Field("auto", description="auto: only in classifier mode.")
 
 

@@ -148,6 +148,7 @@ class KParams(NamedTuple):
     record_assign: bool
     rule_buffered: bool
     rule_verdict_events: int
+    classifier_and_rule: bool
 
 
 PI_WIDTH = 0
@@ -186,7 +187,8 @@ PI_SAMPLE_US = 32
 PI_RECORD_ASSIGN = 33
 PI_RULE_BUFFERED = 34
 PI_RULE_VERDICT_EVENTS = 35
-N_PI = 36
+PI_CLASSIFIER_AND_RULE = 36
+N_PI = 37
 
 PF_ALPHA_S = 0
 PF_DET_THR = 1
@@ -237,7 +239,7 @@ def pack_params(prm: KParams, p0, qdiag, g_free: int, g_live: int, mcx: int, mcy
     return pi, pf
 
 
-_PI_FIELDS = ('width', 'height', 'det_enabled', 'half', 'cadence', 'min_active', 'min_contrib', 'sae_pol', 'max_tracks', 'init_flow_vel', 'ring_len', 'vel_mode', 'aligned_after', 'g_consistent', 'joseph', 'gate_euclid', 'mahal_sq', 'young_events', 'refresh_mode', 'cell_px', 'ncx', 'ncy', 'max_matches', 'eval_us', 'min_ev_to', 'rule_mode', 'patch_events', 'buf_size', 'reject_majority', 'patch_per_event', 'rule_min_ev', 'emit_patches', 'sample_us', 'record_assign', 'rule_buffered', 'rule_verdict_events')
+_PI_FIELDS = ('width', 'height', 'det_enabled', 'half', 'cadence', 'min_active', 'min_contrib', 'sae_pol', 'max_tracks', 'init_flow_vel', 'ring_len', 'vel_mode', 'aligned_after', 'g_consistent', 'joseph', 'gate_euclid', 'mahal_sq', 'young_events', 'refresh_mode', 'cell_px', 'ncx', 'ncy', 'max_matches', 'eval_us', 'min_ev_to', 'rule_mode', 'patch_events', 'buf_size', 'reject_majority', 'patch_per_event', 'rule_min_ev', 'emit_patches', 'sample_us', 'record_assign', 'rule_buffered', 'rule_verdict_events', 'classifier_and_rule')
 _PF_FIELDS = ('alpha_s', 'det_thr', 'min_aniso', 'init_speed', 'lam_init', 'lam_min', 'lam_max', 'q_vel_aligned', 'aligned_ratio', 'gate_thr', 'cand_thr', 'young_r', 'euc_min_r', 'euc_alpha', 'pregate', 'margin', 'valid_to_us', 'cand_to_us', 'valid_rate_f', 'cand_rate_f', 'max_ratio', 'dt_w', 'vthr', 'patch_alpha', 'rule_pvar', 'rule_lam', 'rule_speed')
 
 
@@ -540,7 +542,11 @@ def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, 
     i = slot
     B = pi[PI_BUF_SIZE]
     h = ti[i, I_VHEAD]
-    ti[i, OV + h] = 1 if prob >= pf[PF_VTHR] else 0
+    bit = 1 if prob >= pf[PF_VTHR] else 0
+    if bit and pi[PI_CLASSIFIER_AND_RULE] and not pi[PI_RULE_MODE] and \
+            not _rule_holds(ti, tf, pi, pf, i):
+        bit = 0
+    ti[i, OV + h] = bit
     ti[i, I_VHEAD] = (h + 1) % B
     if ti[i, I_VCOUNT] < B:
         ti[i, I_VCOUNT] += 1

@@ -130,6 +130,7 @@ def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, 
         record_assign=bool(o.record_assignments),
         rule_buffered=v.rule_promotion == "buffered",
         rule_verdict_events=int(v.rule_verdict_events),
+        classifier_and_rule=bool(v.classifier_and_rule),
     )
     vecs = np.array([
         [f.var_pos_px2, f.var_pos_px2, f.var_vel_px2_per_s2, f.var_vel_px2_per_s2,
