@@ -458,3 +458,25 @@ def test_live_camera_through_the_pipeline(tmp_path: Path) -> None:
         assert c.summary("snk")["summary"]["samples"] == 1000
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_killing_a_busy_worker_retries_its_requests(tmp_path: Path) -> None:
+    """asap, slow workers, ~12 requests in flight: the killed worker surely held some."""
+    _write_events(tmp_path / "ev.npy", 80_000, dt_us=16)  # ~1.3 s at real time
+    c = Cluster(tmp_path / "run")
+    try:
+        _start_pipeline(c, ["w1", "w2", "w3"], ("--verdict-mode", "asap"),
+                        env={"AEMOT_TEST_CLF_DELAY_MS": "50"})
+        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime")
+        c.wait_log("trk", "new stream", 20)
+        c.wait_log("w2", "first request", 10)
+        time.sleep(0.5)
+        c.procs["w2"].kill()
+        assert c.wait_exit("trk", 40) == 0, c.log("trk")
+        t = c.summary("trk")["summary"]
+        assert t["clf_retries"] >= 1, t
+        assert t["verdicts_failed"] == 0 and t["clf_failed"] == 0
+        assert t["verdicts_applied"] == 80_000 // fakes.REQUEST_EVERY
+    finally:
+        c.close()
