@@ -187,3 +187,72 @@ def test_apply_verdicts_bad_input():
     fresh = Tracker(make_config(), W, H)
     assert fresh.apply_verdicts([1], [1.0]).lifecycle.shape[0] == 0
     assert fresh.stats["verdicts_stale"] == 1
+
+
+# ----------------------------------------------------------------------------- rule verdicts
+
+def _rule_run(seed=0, duration_us=150_000, **validation):
+    v = {"mode": "rule", "rule_promotion": "buffered", **validation}
+    tr = Tracker(make_config(validation=v), W, H)
+    ev, _ = one_blob(duration_us=duration_us, seed=seed)
+    return tr, tr.process(ev)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_buffered_rule_promotes_after_buffer_size_positive_rule_verdicts(seed):
+    """rule_promotion='buffered' (the default): the rule is evaluated every
+    rule_verdict_events events into the verdict FIFO; the blob's track is promoted once, at a
+    multiple of rule_verdict_events and no earlier than buffer_size of them; no patch requests."""
+    tr, upd = _rule_run(seed)
+    life = upd.lifecycle
+    prom = life[life["kind"] == LifecycleKind.PROMOTE]
+    assert prom.shape[0] == 1
+    n = int(prom["n_events"][0])
+    assert n % 20 == 0 and n >= 15 * 20
+    tid = prom["track_id"][0]
+    mine = upd.samples[upd.samples["track_id"] == tid]
+    assert np.all(mine["status"][mine["n_events"] < n] == TrackStatus.CANDIDATE)
+    assert upd.requests.shape[0] == 0
+    assert tr.stats["verdicts_applied"] >= n // 20
+
+
+def test_buffered_rule_rejects_per_candidate_reject():
+    """A buffer shorter than the shape convergence (5 rule verdicts, one per 10 events: λ is
+    still far from its 10 px start after 50 events) fills with negatives: each candidate is
+    deleted at exactly 5 x 10 events (majority rule)."""
+    _, upd = _rule_run(buffer_size=5, rule_verdict_events=10, duration_us=60_000)
+    dele = upd.lifecycle[upd.lifecycle["kind"] == LifecycleKind.DELETE]
+    assert dele.shape[0] >= 3
+    assert np.all(dele["reason"] == Reason.CLASSIFIER_REJECT)
+    assert np.all(dele["n_events"] == 50)
+
+
+def test_buffered_rule_noise_no_valid_track():
+    """Noise at 400 kHz: the immediate rule promotes noise candidates, the buffered rule none."""
+    from aemot_core.synthetic import noise_events
+
+    ev = noise_events(400_000, 300_000, np.random.default_rng(0), W, H)
+    promoted = {}
+    for mode in ("immediate", "buffered"):
+        tr = Tracker(make_config(validation={"mode": "rule", "rule_promotion": mode}), W, H)
+        tr.process(ev)
+        promoted[mode] = tr.stats["promoted"]
+    assert promoted["immediate"] > 5
+    assert promoted["buffered"] == 0
+
+
+@pytest.mark.parametrize("size,combined,promoted", [
+    (1.5, False, True), (1.5, True, True), (4.0, False, True), (4.0, True, False),
+])
+def test_classifier_and_rule(size, combined, promoted):
+    """validation.classifier_and_rule: a positive classifier verdict counts only while the rule
+    holds (here λ < 3 px), so an always-positive classifier promotes a 4 px blob only
+    without it."""
+    from aemot_core.runner import run_offline
+
+    cfg = make_config(validation={"classifier_and_rule": combined},
+                      association={"mahalanobis_form": "inverse_squared"})
+    tr = Tracker(cfg, W, H)
+    ev, _ = one_blob(duration_us=200_000, seed=3, a=size, b=size)
+    run_offline(tr, [ev], classify=lambda p: np.ones(p.shape[0]), verdict_delay_events=0)
+    assert (tr.stats["promoted"] > 0) is promoted
