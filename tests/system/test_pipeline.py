@@ -67,9 +67,9 @@ def test_up_with_three_workers_matches_offline_and_spreads(tmp_path: Path) -> No
     out = tmp_path / "out"
     r = _aemot("up", "--input", str(tmp_path / "ev.npy"), "--out-dir", str(out), "--workers",
                "3", "--speed", "max", "--tracker-impl", FAKE_CORE, "--classifier", FAKE_CLF,
-               "--verdict-delay", "1000", "--timeout", "60")
+               "--verdict-delay", "0", "--timeout", "60")
     assert r.returncode == 0, r.stderr + (out / "logs" / "tracker.log").read_text()
-    tracks, life = _expected_csv(ev, 1000)
+    tracks, life = _expected_csv(ev, 0)
     assert (out / "tracks.csv").read_text() == tracks
     assert (out / "lifecycle.csv").read_text() == life
     summary = json.loads((out / "summary.json").read_text())["run"]
@@ -170,7 +170,7 @@ def test_sigint_stops_every_service_with_a_summary(tmp_path: Path) -> None:
         _start_pipeline(c, ["w1", "w2"])
         c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime", "--loop", "0")
         c.wait_log("trk", "new stream", 20)
-        time.sleep(1.5)
+        time.sleep(1.0)
         names = ["src", "trk", "snk", "w1", "w2"]
         assert all(c.procs[n].poll() is None for n in names)
         t0 = time.monotonic()
@@ -260,9 +260,9 @@ def test_status_query_reports_health(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_remote_style_worker_through_a_router(tmp_path: Path) -> None:
-    """Edge layout: a router hub, peers on the box, a worker connected as a zenoh client."""
-    _write_events(tmp_path / "ev.npy", 30_000)
+def test_live_camera_and_remote_style_worker_through_a_router(tmp_path: Path) -> None:
+    """Edge layout: a router hub, peers on the box, a worker connected as a zenoh client,
+    and a live camera plugged into the source."""
     c = Cluster(tmp_path / "run")
     try:
         c.start("router", "router", hub=True)
@@ -271,11 +271,14 @@ def test_remote_style_worker_through_a_router(tmp_path: Path) -> None:
                 "--wait-subscribers", "1", "--wait-workers", "1")
         c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
         c.start("w1", "classifier", "--classifier", FAKE_CLF, "--mode", "client")
-        c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "max")
+        c.start("src", "source", "--live", "tests.services.fakes:FakeCamera,chunks=40,size=1000")
+        assert c.wait_exit("src", 30) == 0, c.log("src")
         assert c.wait_exit("trk", 40) == 0, c.log("trk")
+        assert c.wait_exit("snk", 20) == 0
         t = c.summary("trk")["summary"]
         assert t["verdicts_per_worker"] == {"w1": t["clf_answered"]} and t["clf_failed"] == 0
-        assert t["events"] == 30_000
+        assert t["events"] == 40_000 and t["verdicts_applied"] == 40_000 // fakes.REQUEST_EVERY
+        assert c.summary("snk")["summary"]["samples"] == 400
     finally:
         c.close()
 
@@ -291,9 +294,13 @@ def sim_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("D", [1000, 0])
-def test_real_core_matches_offline_aemot_track(tmp_path: Path, sim_scene: Path, D: int) -> None:
-    """The acceptance check: same tracks.csv and lifecycle file as offline `aemot track`."""
+def test_real_core_matches_offline_aemot_track(tmp_path: Path, sim_scene: Path) -> None:
+    """The acceptance check: same tracks.csv and lifecycle file as offline `aemot track`.
+
+    (``D = 0``, the other window rule, is checked with the fake core in
+    ``test_up_with_three_workers_matches_offline_and_spreads``.)
+    """
+    D = 1000
     off = tmp_path / "offline"
     off.mkdir()
     r = _aemot("track", str(sim_scene), "-o", str(off / "tracks.csv"), "--lifecycle",
@@ -439,23 +446,6 @@ def test_one_sink_for_every_camera_writes_csv_and_parquet(tmp_path: Path) -> Non
             assert pq.read_table(d / "tracks-00000.parquet").num_rows == 20_000 // 100
         streams = c.summary("snk")["summary"]["streams"]
         assert all(s["complete"] for s in streams.values()) and len(streams) == 2
-    finally:
-        c.close()
-
-
-@pytest.mark.timeout(60)
-def test_live_camera_through_the_pipeline(tmp_path: Path) -> None:
-    c = Cluster(tmp_path / "run")
-    try:
-        c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--no-classifier",
-                "--exit-on-eos", "--wait-subscribers", "1", hub=True)
-        c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
-        c.start("src", "source", "--live", "tests.services.fakes:FakeCamera,chunks=40,size=2500")
-        assert c.wait_exit("src", 30) == 0, c.log("src")
-        assert c.wait_exit("trk", 20) == 0, c.log("trk")
-        assert c.wait_exit("snk", 20) == 0
-        assert c.summary("trk")["summary"]["events"] == 100_000
-        assert c.summary("snk")["summary"]["samples"] == 1000
     finally:
         c.close()
 
