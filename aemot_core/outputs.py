@@ -126,8 +126,8 @@ _KIND_NAME = {int(k): k.name.lower() for k in LifecycleKind}
 _REASON_NAME = {int(r): r.name.lower() for r in Reason}
 
 
-def _fmt_float(values: np.ndarray, decimals: int) -> list[str]:
-    return np.char.mod(f"%.{decimals}f", values).tolist()
+#: printf format of one tracks.csv row (TRACK_COLUMNS order; status is substituted as text)
+_ROW_FMT = ("%d,%d,%s,%.3f,%.3f,%.2f,%.2f,%.3f,%.3f,%.4f,%d,%.4f,%.3f,%.3f,%.4f,%.4f,%.1f\n")
 
 
 def format_samples(samples: np.ndarray, valid_only: bool = False) -> str:
@@ -136,19 +136,9 @@ def format_samples(samples: np.ndarray, valid_only: bool = False) -> str:
         samples = samples[samples["status"] == TrackStatus.VALID]
     if samples.shape[0] == 0:
         return ""
-    cols = [
-        samples["t_us"].astype(str).tolist(),
-        samples["track_id"].astype(str).tolist(),
-        [_STATUS_NAME.get(int(s), "unknown") for s in samples["status"]],
-    ]
-    for name, dec in (("x", 3), ("y", 3), ("vx", 2), ("vy", 2), ("lambda1", 3),
-                      ("lambda2", 3), ("theta", 4)):
-        cols.append(_fmt_float(samples[name], dec))
-    cols.append(samples["n_events"].astype(str).tolist())
-    for name, dec in (("q", 4), ("dx", 3), ("dy", 3), ("var_x", 4), ("var_y", 4),
-                      ("event_rate_hz", 1)):
-        cols.append(_fmt_float(samples[name], dec))
-    return "".join(",".join(row) + "\n" for row in zip(*cols))
+    cols = [samples[name].tolist() for name in TRACK_COLUMNS]
+    cols[2] = np.where(samples["status"] == TrackStatus.VALID, "valid", "candidate").tolist()
+    return "".join([_ROW_FMT % row for row in zip(*cols)])
 
 
 def format_lifecycle(rows: np.ndarray) -> str:
