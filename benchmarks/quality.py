@@ -1,22 +1,38 @@
-"""Tracking-quality baseline on the simulator presets, with and without the classifier.
+"""Tracking-quality baseline on the simulator presets, per candidate-validation variant.
 
 Usage::
 
-    python benchmarks/quality.py                       # all presets, 3 s, both validation modes
-    python benchmarks/quality.py --presets sparse,dense --duration-s 1 --modes rule
+    python benchmarks/quality.py                       # all presets, 3 s, all four variants
+    python benchmarks/quality.py --presets sparse,dense --duration-s 1 --variants rule-ref,rule
     python benchmarks/quality.py --cache build/quality --out benchmarks/results
 
 For every preset: simulate it with the fixed seed of :data:`SEEDS` (seeds 9001-9007 are
 reserved for classifier training, see ``aemot_core/classifier/build_default.py``) into the cache
 (reused when the generator version and the parameters match); run the tracker offline
 (``bees`` configuration, :func:`aemot_core.runner.run_offline`, verdicts answered every 1000
-events) in validation mode ``rule`` (the paper's without-classifier rule) and ``classifier``
-(the default model shipped in ``aemot_core/classifier``, its own threshold); score it with
-:func:`aemot_core.evaluate.evaluate` (5 ms samples, Hungarian, gate max(10 px, 2 a)).
+events) in each validation variant of :data:`VARIANTS` (everything else at the defaults):
+
+``rule-ref``
+    ``validation.mode=rule``, ``rule_promotion=immediate``: the paper's / reference's
+    without-classifier rule (promote as soon as the size/certainty rule holds);
+``rule``
+    ``validation.mode=rule`` with the defaults (``rule_promotion=buffered``: one rule verdict
+    every ``rule_verdict_events`` events into the verdict FIFO);
+``classifier``
+    ``validation.mode=classifier``, the default model shipped in ``aemot_core/classifier``
+    with its own threshold;
+``classifier+rule``
+    as ``classifier`` with ``validation.classifier_and_rule=true`` (a verdict is positive only
+    when the classifier says so and the rule holds).
+
+Each run is scored with :func:`aemot_core.evaluate.evaluate` (5 ms samples, Hungarian, gate
+max(10 px, 2 a)).
 
 Writes ``quality.md`` (the table for the README) and ``quality.json`` (everything) to
-``--out``, and prints the table. The tracker runs single-threaded; the throughput column is the
-tracker's own (simulation and evaluation excluded) and depends on the machine's load.
+``--out`` (rewritten after every run, so an interrupted run keeps what it measured), and prints
+the table. The tracker runs single-threaded; the throughput column is the tracker's own, with
+the classifier calls in the classifier variants (simulation, writing tracks.csv and evaluation
+excluded; ``wall_s`` / ``csv_write_s`` in the JSON) and depends on the machine's load.
 """
 
 from __future__ import annotations
@@ -43,6 +59,14 @@ log = logging.getLogger("quality")
 SEEDS = {"swarm": 11, "sparse": 12, "dense": 13, "clutter": 14}
 CHUNK_EVENTS = 1_000_000
 
+#: Validation variants: name -> (validation overrides, uses the classifier).
+VARIANTS: dict[str, tuple[dict, bool]] = {
+    "rule-ref": ({"mode": "rule", "rule_promotion": "immediate"}, False),
+    "rule": ({"mode": "rule"}, False),
+    "classifier": ({"mode": "classifier"}, True),
+    "classifier+rule": ({"mode": "classifier", "classifier_and_rule": True}, True),
+}
+
 
 def scene_for(preset: str, duration_s: float, cache: Path) -> Path:
     """Simulate (or reuse) the scene of ``preset``; return its directory."""
@@ -62,17 +86,18 @@ def scene_for(preset: str, duration_s: float, cache: Path) -> Path:
     return d
 
 
-def run_tracker(scene_dir: Path, mode: str, out_csv: Path) -> dict:
-    """Track a scene in validation mode ``mode``; write tracks.csv; return run facts."""
+def run_tracker(scene_dir: Path, variant: str, out_csv: Path) -> dict:
+    """Track a scene in validation variant ``variant``; write tracks.csv; return run facts."""
     from aemot_core.config import load_config
     from aemot_core.runner import run_offline
     from aemot_core.tracker import Tracker
 
     scene = read_scene(scene_dir, mmap=True)
+    vov, uses_classifier = VARIANTS[variant]
     classify = None
-    overrides: dict = {"validation": {"mode": mode}}
+    overrides: dict = {"validation": dict(vov)}
     model = None
-    if mode == "classifier":
+    if uses_classifier:
         from aemot_core.classifier import PatchClassifier
 
         clf = PatchClassifier()
@@ -83,19 +108,37 @@ def run_tracker(scene_dir: Path, mode: str, out_csv: Path) -> dict:
     tracker = Tracker(cfg, scene.width, scene.height)
     ev = scene.events
     chunks = (np.asarray(ev[i:i + CHUNK_EVENTS]) for i in range(0, ev.shape[0], CHUNK_EVENTS))
+    sink_s = 0.0
     t0 = time.perf_counter()
     with TrackCsvWriter(out_csv) as w:
         def on_updates(upd):
+            nonlocal sink_s
             if upd.samples.shape[0]:
+                ts = time.perf_counter()
                 w.write(upd.samples)
+                sink_s += time.perf_counter() - ts
         run_offline(tracker, chunks, classify=classify, verdict_delay_events=1000,
                     on_updates=on_updates)
     wall = time.perf_counter() - t0
+    own = wall - sink_s   # tracker + classifier, without writing tracks.csv
     st = tracker.stats
-    return {"mode": mode, "model": model, "wall_s": round(wall, 2),
-            "tracker_me_per_s": round(ev.shape[0] / wall / 1e6, 4) if wall > 0 else None,
+    return {"mode": variant, "variant": variant, "validation": overrides["validation"],
+            "model": model, "wall_s": round(wall, 2), "csv_write_s": round(sink_s, 2),
+            "tracker_me_per_s": round(ev.shape[0] / own / 1e6, 4) if own > 0 else None,
             "created": st.get("created"), "promoted": st.get("promoted"),
             "deleted": st.get("deleted")}
+
+
+def warm_up(scene_dir: Path) -> None:
+    """Load the compiled kernels once (numba cache) so the first timed run does not pay it."""
+    from aemot_core.config import load_config
+    from aemot_core.runner import run_offline
+    from aemot_core.tracker import Tracker
+
+    scene = read_scene(scene_dir, mmap=True)
+    tracker = Tracker(load_config(None, preset="bees"), scene.width, scene.height)
+    run_offline(tracker, [np.asarray(scene.events[:20_000])],
+                classify=lambda p: np.ones(p.shape[0], np.float32), verdict_delay_events=1000)
 
 
 def _cell(v: dict, fmt: str) -> str:
@@ -111,7 +154,7 @@ def _num(v, fmt: str) -> str:
 def markdown(rows: list[dict], header: str) -> str:
     lines = [header, "",
              ("| scene | validation | labelled | true tracks | false tracks | precision | recall "
-              "| MOTA | IDF1 | ID sw | HOTA | latency median (ms) | tracker Me/s |"),
+              "| MOTA | IDF1 | ID sw | HOTA | latency median (ms) | tracker (+ classifier) Me/s |"),
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         p, m, h, lat = r["eval"]["paper"], r["eval"]["mot"], r["eval"]["hota"], r["eval"]["latency"]
@@ -128,44 +171,17 @@ def markdown(rows: list[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--presets", default="swarm,sparse,dense,clutter")
-    ap.add_argument("--modes", default="rule,classifier")
-    ap.add_argument("--duration-s", type=float, default=3.0)
-    ap.add_argument("--cache", type=Path, default=REPO / "build" / "quality")
-    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
-    a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    presets = [p for p in a.presets.split(",") if p]
-    modes = [m for m in a.modes.split(",") if m]
-    if "classifier" in modes:
-        try:
-            import aemot_core.classifier  # noqa: F401
-        except ImportError:
-            log.warning("aemot_core.classifier not importable: skipping the classifier mode")
-            modes = [m for m in modes if m != "classifier"]
-    a.out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    scenes = {}
-    for preset in presets:
-        d = scene_for(preset, a.duration_s, a.cache)
-        scenes[preset] = json.loads((d / "meta.json").read_text())
-        for mode in modes:
-            csv = a.cache / "tracks" / f"{d.name}_{mode}.csv"
-            csv.parent.mkdir(parents=True, exist_ok=True)
-            log.info("tracking %s (%s)", d.name, mode)
-            run = run_tracker(d, mode, csv)
-            res = evaluate(read_scene(d, mmap=True), load_tracks(csv), EvalSettings())
-            log.info("%s %s: precision %s recall %s (%.1f s tracking)", preset, mode,
-                     res["paper"]["precision"]["mean"], res["paper"]["recall"]["mean"],
-                     run["wall_s"])
-            rows.append({"preset": preset, "scene": d.name, "run": run, "eval": res})
+def _commit() -> str:
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
-                                capture_output=True, text=True, check=False).stdout.strip()
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                              capture_output=True, text=True, check=False).stdout.strip()
     except OSError:
-        commit = "?"
+        return "?"
+
+
+def write_results(out: Path, rows: list[dict], scenes: dict, presets: list[str],
+                  variants: list[str], duration_s: float) -> str:
+    """Write quality.md / quality.json for the rows measured so far; return the markdown."""
     splits = "; ".join(
         f"{p}: {m['event_rate_split']['total_me_per_s']:.2f} Me/s (objects "
         f"{m['event_rate_split']['object_fraction']:.0%}, foliage "
@@ -173,17 +189,66 @@ def main(argv: list[str] | None = None) -> int:
         f"{m['visible_objects']['mean']:.0f} objects visible"
         for p, m in scenes.items())
     header = (
-        f"Tracking quality on simulated scenes ({a.duration_s:g} s each, seeds "
+        f"Tracking quality on simulated scenes ({duration_s:g} s each, seeds "
         f"{', '.join(f'{p} {SEEDS[p]}' for p in presets)}; {GENERATOR_VERSION}; commit "
-        f"{commit}). Tracker: `bees` configuration, `run_offline`, verdicts every 1000 events. "
+        f"{_commit()}). Tracker: `bees` configuration (defaults), `run_offline`, verdicts "
+        f"every 1000 events. Validation variants: `rule-ref` = `validation.mode=rule`, "
+        f"`rule_promotion=immediate` (the paper's without-classifier rule); `rule` = "
+        f"`mode=rule`, defaults (`rule_promotion=buffered`); `classifier` = the default model, "
+        f"its threshold; `classifier+rule` = `classifier_and_rule=true`. "
         f"Metric: `aemot eval` — every 5 ms, valid tracks vs labelled objects (visible, ≥ 1 "
         f"labelled event in the last 5 ms), Hungarian on centre distance with gate "
         f"max(10 px, 2a); mean (±std) over samples as in the paper's Table I. Scenes: "
         f"{splits}. Regenerate with `python benchmarks/quality.py`.")
     md = markdown(rows, header)
-    (a.out / "quality.md").write_text(md, encoding="utf-8")
-    (a.out / "quality.json").write_text(json.dumps(
-        {"header": header, "rows": rows, "scenes": scenes}, indent=2) + "\n", encoding="utf-8")
+    (out / "quality.md").write_text(md, encoding="utf-8")
+    (out / "quality.json").write_text(json.dumps(
+        {"header": header, "variants": {v: VARIANTS[v][0] for v in variants},
+         "rows": rows, "scenes": scenes}, indent=2) + "\n", encoding="utf-8")
+    return md
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="swarm,sparse,dense,clutter")
+    ap.add_argument("--variants", "--modes", dest="variants", default=",".join(VARIANTS),
+                    help=f"Comma-separated validation variants, of {', '.join(VARIANTS)}.")
+    ap.add_argument("--duration-s", type=float, default=3.0)
+    ap.add_argument("--cache", type=Path, default=REPO / "build" / "quality")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    presets = [p for p in a.presets.split(",") if p]
+    variants = [v for v in a.variants.split(",") if v]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
+    if any(VARIANTS[v][1] for v in variants):
+        try:
+            import aemot_core.classifier  # noqa: F401
+        except ImportError:
+            log.warning("aemot_core.classifier not importable: skipping the classifier variants")
+            variants = [v for v in variants if not VARIANTS[v][1]]
+    a.out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    scenes: dict = {}
+    md = ""
+    for preset in presets:
+        d = scene_for(preset, a.duration_s, a.cache)
+        scenes[preset] = json.loads((d / "meta.json").read_text())
+        if not rows:
+            warm_up(d)
+        for variant in variants:
+            csv = a.cache / "tracks" / f"{d.name}_{variant}.csv"
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            log.info("tracking %s (%s)", d.name, variant)
+            run = run_tracker(d, variant, csv)
+            res = evaluate(read_scene(d, mmap=True), load_tracks(csv), EvalSettings())
+            log.info("%s %s: precision %s recall %s (%.1f s tracking)", preset, variant,
+                     res["paper"]["precision"]["mean"], res["paper"]["recall"]["mean"],
+                     run["wall_s"])
+            rows.append({"preset": preset, "scene": d.name, "run": run, "eval": res})
+            md = write_results(a.out, rows, scenes, presets, variants, a.duration_s)
     sys.stdout.write(md)
     return 0
 
