@@ -5,6 +5,8 @@ naming the file. Never another exception, never a hang."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -91,3 +93,74 @@ def test_bitflipped_real(fuzz_dir, i, flips, head_only, keep):
     p = fresh_path(fuzz_dir, own_ext)
     p.write_bytes(bytes(buf))
     check_read(p)
+
+
+# ------------------------------------------------------------------ known bug: aedat panics
+
+_AEDAT4_CASES = [  # (recording, byte offset, bit) - one bit flipped in the XML header
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 15, 0),     # PanicException (slice range)
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 159, 7),    # PanicException (char boundary)
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 91, 7),     # interpreter abort, SIGABRT
+    ("traffic-davis346-aedat4/traffic_davis346.aedat4", 224, 7),  # interpreter abort, SIGABRT
+]
+
+_CHILD = """
+import sys
+from pathlib import Path
+from aemot_core.errors import FormatError
+from aemot_core.io import open_events
+try:
+    list(open_events(Path(sys.argv[1])))
+except FormatError:
+    sys.exit(0)
+print("OK, no error")
+"""
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: one flipped bit in an AEDAT4 header makes the `aedat` package (Rust, via pyo3) "
+    "panic inside aedat.Decoder(path) (roxmltree tokenizer / slice indexing on the corrupt "
+    "XML description): either a pyo3 PanicException - a BaseException, so the "
+    "`except (RuntimeError, OSError, ValueError)` in io/_aedat4.py:_decoder lets it escape "
+    "instead of raising FormatError - or a 'panic in a destructor during cleanup' that "
+    "aborts the whole Python process (SIGABRT, rc 134). Fix: validate the header length / "
+    "XML before handing it to aedat, catch BaseException subclasses named PanicException, "
+    "or decode the header in a subprocess."))
+@pytest.mark.parametrize("rel,offset,bit", _AEDAT4_CASES)
+def test_aedat4_header_bitflip(tmp_path, rel, offset, bit):
+    import subprocess
+    import sys
+
+    from tests.fuzz.conftest import REAL_DIR
+    src = REAL_DIR / rel
+    if not src.exists():
+        pytest.skip(f"{src} not found")
+    buf = bytearray(src.read_bytes()[:65536])
+    buf[offset] ^= 1 << bit
+    p = tmp_path / "flipped.aedat4"
+    p.write_bytes(bytes(buf))
+    proc = subprocess.run([sys.executable, "-c", _CHILD, str(p)], capture_output=True,
+                          timeout=100, cwd=str(Path(__file__).resolve().parents[2]))
+    assert proc.returncode == 0, (
+        f"rc={proc.returncode}; stderr tail: {proc.stderr.decode(errors='replace')[-300:]}")
+
+
+@pytest.mark.xfail(strict=True, raises=UserWarning, reason=(
+    "BUG (minor): a text file whose last block holds only comment lines (e.g. a trailing "
+    "'#' line) makes io/_text.py:_parse call np.loadtxt on a block with no data rows, which "
+    "emits numpy's 'UserWarning: loadtxt: input contained no data'. The events are read "
+    "correctly, but under filterwarnings=error (this project's pytest config) or -W error "
+    "read_events raises UserWarning instead of returning. Fix: skip blocks with no data "
+    "lines or call loadtxt under warnings.catch_warnings()."))
+@pytest.mark.parametrize("content", [b"t,x,y,p\n1,2,3,4\n#", b"x,y,p,t\n1,2,1,4\n# end"])
+def test_csv_comment_only_block_warns(tmp_path, content):
+    import warnings
+
+    from aemot_core.io import read_events
+    p = tmp_path / "events.csv"
+    p.write_bytes(content)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ev, _ = read_events(p)
+    assert ev.shape[0] == 1
