@@ -147,8 +147,9 @@ class ValidationConfig(_Model):
         description="rule mode: promote as soon as the rule holds (REF), or use the rule as a "
         "verdict source (one verdict every rule_verdict_events events into the same FIFO as the "
         "classifier's: promote on buffer_size positives, delete per candidate_reject). "
-        "Default 'buffered': on the simulated swarm (benchmarks/sweep.py) it lifts precision "
-        "from 0.62 to 0.99 at recall 0.73 (immediate: 0.86).")
+        "Default 'buffered': on the simulated swarm (seed 11, 3 s, benchmarks/quality.py) precision "
+        "0.475 -> 0.895 at recall 0.889 -> 0.766; worse on the dense preset (0.998/0.84 -> "
+        "0.977/0.71) and ~3x the promotion latency.")
     rule_verdict_events: int = Field(20, ge=1, description="Events between two rule verdicts ('buffered').")
     classifier_and_rule: bool = Field(False, description="classifier mode: a verdict is positive only when the classifier says so and the rule holds (prior knowledge of the object's size and position certainty).")
     emit_patches: Literal["auto", "always", "never"] = Field("auto", description="auto: only in classifier mode.")
