@@ -26,7 +26,7 @@ import re
 from aemot_core.errors import ConfigError
 
 PREFIX = "aemot/v1"
-ROLES = ("source", "tracker", "classifier", "sink", "router", "up", "cli")
+ROLES = ("source", "tracker", "classifier", "sink", "router", "up", "viewer", "cli")
 RESERVED = ("classify", "alive", "status", "ctl")
 STREAMS = ("events", "tracks", "lifecycle")
 

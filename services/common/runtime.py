@@ -231,6 +231,7 @@ def run_service(
     site: str,
     camera: str = "",
     summary_json: Path | None = None,
+    open_session_fn: Callable[[TransportConfig], Any] | None = None,
 ) -> int:
     """Run one service to completion and return its exit code.
 
@@ -246,6 +247,8 @@ def run_service(
         Identity (key chunks).
     summary_json : pathlib.Path, optional
         Also write the summary (plus exit code and duration) there as JSON.
+    open_session_fn : callable, optional
+        Opens the session (default :func:`services.common.transport.open_session`).
 
     Returns
     -------
@@ -260,7 +263,7 @@ def run_service(
     session = None
     rt: ServiceRuntime | None = None
     try:
-        session = open_session(transport)
+        session = (open_session_fn or open_session)(transport)
         rt = ServiceRuntime(session, role, instance_id, site, camera)
         rt.declare()
         summary = main(cfg, session, stop.event, rt) or {}

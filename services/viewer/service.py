@@ -26,20 +26,11 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from aemot_core.errors import AemotError, ConfigError
+from aemot_core.errors import ConfigError
 from schemas import keys
 from schemas.codec import Decoder
 from schemas.messages import EndOfStream, EventBatch, LifecycleUpdate, TrackUpdate
-from services.common.logs import format_counts
-from services.common.runtime import (
-    EXIT_CHECK,
-    EXIT_CONFIG,
-    EXIT_INTERNAL,
-    EXIT_OK,
-    CheckFailed,
-    ServiceRuntime,
-    StopFlag,
-)
+from services.common.runtime import ServiceRuntime, run_service
 from services.common.transport import TransportConfig, make_zenoh_config
 from services.viewer.board import TrackBoard
 from services.viewer.web import ViewerHTTPServer, start_server
@@ -252,21 +243,6 @@ def main(cfg: ViewerConfig, session: Any, stop: threading.Event | None = None,
     return out
 
 
-class ViewerRuntime(ServiceRuntime):
-    """:class:`ServiceRuntime` for the ``viewer`` role.
-
-    ``schemas.keys`` validates roles against its list of pipeline roles, which does not name
-    the viewer; the keys follow the same layout (``.../alive/viewer/<id>``,
-    ``.../status/viewer/<id>``), so ``aemot status`` lists the viewer with the other services.
-    """
-
-    def __init__(self, session: Any, instance_id: str, site: str, camera: str = "") -> None:
-        super().__init__(session, "cli", instance_id, site, camera)
-        self.role = ROLE
-        self.status_key = f"{keys.PREFIX}/{self.site}/status/{ROLE}/{self.instance_id}"
-        self.alive_key = f"{keys.PREFIX}/{self.site}/alive/{ROLE}/{self.instance_id}"
-
-
 def open_viewer_session(transport: TransportConfig) -> Any:
     """Open the viewer's zenoh session.
 
@@ -295,55 +271,9 @@ def open_viewer_session(transport: TransportConfig) -> Any:
 
 def run_viewer(cfg: ViewerConfig, transport: TransportConfig, instance_id: str, site: str,
                summary_json: Path | None = None) -> int:
-    """Run the viewer as a service process: signals, liveliness, status; return the exit code.
+    """Run the viewer as a service process (signals, liveliness, status); return the exit code.
 
-    Mirrors :func:`services.common.runtime.run_service` (same exit codes and shutdown summary)
-    with a :class:`ViewerRuntime`.
+    :func:`services.common.runtime.run_service` with the viewer's session opener.
     """
-    stop = StopFlag()
-    stop.install()
-    t0 = time.monotonic()
-    code = EXIT_OK
-    summary: dict[str, Any] = {}
-    session = rt = None
-    try:
-        session = open_viewer_session(transport)
-        rt = ViewerRuntime(session, instance_id, site, cfg.camera)
-        rt.declare()
-        summary = main(cfg, session, stop.event, rt)
-    except CheckFailed as e:
-        log.error("%s", e)
-        code = EXIT_CHECK
-    except AemotError as e:
-        log.error("%s", e)
-        code = EXIT_CONFIG
-    except KeyboardInterrupt:
-        code = EXIT_OK
-    except Exception:
-        log.exception("viewer %s failed", instance_id)
-        code = EXIT_INTERNAL
-    finally:
-        if rt is not None:
-            try:
-                rt.close()
-            except Exception:
-                log.exception("undeclaring failed")
-        if session is not None:
-            try:
-                session.close()
-            except Exception:
-                log.exception("closing the zenoh session failed")
-        stop.restore()
-    elapsed = time.monotonic() - t0
-    why = f" on {stop.signal_name}" if stop.signal_name else ""
-    log.info("viewer %s stopped%s after %.1f s (exit %d): %s", instance_id, why, elapsed, code,
-             format_counts(summary))
-    if summary_json is not None:
-        try:
-            Path(summary_json).write_text(json.dumps(
-                {"role": ROLE, "id": instance_id, "exit_code": code,
-                 "elapsed_s": round(elapsed, 3), "signal": stop.signal_name,
-                 "summary": summary}, indent=2, default=str) + "\n", encoding="utf-8")
-        except OSError as e:
-            log.error("cannot write %s: %s", summary_json, e)
-    return code
+    return run_service(main, cfg, transport, ROLE, instance_id, site, cfg.camera, summary_json,
+                       open_session_fn=open_viewer_session)
