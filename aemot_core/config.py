@@ -172,7 +172,7 @@ class AemotConfig(_Model):
 
     def with_overrides(self, overrides: dict[str, Any]) -> "AemotConfig":
         """Return a copy with nested overrides applied (``{"filter": {"lambda_init_px": 20}}``)."""
-        return make_config(_deep_merge(self.model_dump(), overrides))
+        return make_config(deep_merge(self.model_dump(), overrides))
 
 
 #: Scene presets (nested overrides on the bee defaults).
@@ -198,11 +198,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Return ``base`` with the nested dict ``over`` merged over it (neither is modified)."""
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = v
     return out
@@ -262,8 +263,8 @@ def load_config(path: str | Path | None = None, preset: str = "bees",
         preset = file_data.pop("preset", preset)
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
-    data = _deep_merge(AemotConfig().model_dump(), PRESETS[preset])
-    data = _deep_merge(data, file_data)
+    data = deep_merge(AemotConfig().model_dump(), PRESETS[preset])
+    data = deep_merge(data, file_data)
     if overrides:
-        data = _deep_merge(data, overrides)
+        data = deep_merge(data, overrides)
     return make_config(data, source=str(path) if path else f"preset {preset}")

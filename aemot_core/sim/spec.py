@@ -24,6 +24,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from aemot_core.config import deep_merge as deep_update  # noqa: F401 - re-exported
 from aemot_core.errors import ConfigError
 
 
@@ -210,17 +211,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "noise": {"shot_rate_hz": 0.1, "n_hot_pixels": 40},
     },
 }
-
-
-def deep_update(base: dict[str, Any], upd: dict[str, Any]) -> dict[str, Any]:
-    """Return ``base`` with the nested dict ``upd`` merged over it (neither is modified)."""
-    out = dict(base)
-    for k, v in upd.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = deep_update(out[k], v)
-        else:
-            out[k] = v
-    return out
 
 
 def preset_spec(name: str, overrides: dict[str, Any] | None = None) -> SceneSpec:
