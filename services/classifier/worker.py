@@ -21,7 +21,6 @@ once) and exits.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import queue
 import threading
@@ -32,11 +31,11 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from aemot_core.errors import ConfigError, ModelError
+from aemot_core.errors import ModelError
 from schemas import keys
 from schemas.codec import Decoder, encode, encode_verdicts
 from schemas.messages import ENCODING_SCHEMA, PatchRequest, ServiceError
-from services.common.runtime import ServiceRuntime
+from services.common.runtime import ServiceRuntime, load_factory
 
 log = logging.getLogger(__name__)
 
@@ -64,14 +63,7 @@ def load_classifier(cfg: WorkerConfig) -> Any:
         When the plug-in cannot be imported or the model cannot be loaded.
     """
     if cfg.classifier:
-        mod_name, sep, attr = cfg.classifier.partition(":")
-        if not sep:
-            raise ConfigError(f"classifier plug-in {cfg.classifier!r} is not module:factory")
-        try:
-            factory = getattr(importlib.import_module(mod_name), attr)
-        except (ImportError, AttributeError) as e:
-            raise ConfigError(f"cannot load classifier plug-in {cfg.classifier!r}: {e}") from e
-        return factory()
+        return load_factory(cfg.classifier, "classifier plug-in")()
     from aemot_core.classifier import ConstantClassifier, PatchClassifier
 
     if cfg.constant is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import importlib
 import signal
 import socket
 import sys
@@ -27,7 +28,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from aemot_core.errors import AemotError
+from aemot_core.errors import AemotError, ConfigError
 from schemas import keys
 from schemas.codec import Decoder, encode
 from schemas.messages import ServiceStatus
@@ -307,6 +308,20 @@ def run_service(
         except OSError as e:
             log.error("cannot write %s: %s", summary_json, e)
     return code
+
+
+def load_factory(spec: str, what: str) -> Callable[..., Any]:
+    """Import the ``module:attribute`` named by ``spec`` (a plug-in point), or raise ConfigError.
+
+    ``what`` names the plug-in in the messages, e.g. ``"classifier plug-in"``.
+    """
+    mod_name, sep, attr = spec.partition(":")
+    if not sep:
+        raise ConfigError(f"{what} {spec!r} is not module:factory")
+    try:
+        return getattr(importlib.import_module(mod_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"cannot load {what} {spec!r}: {e}") from e
 
 
 def cli_exit(code: int) -> None:

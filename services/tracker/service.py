@@ -43,7 +43,6 @@ its streams, and (``exit_on_eos``) waits for the sinks to acknowledge them befor
 
 from __future__ import annotations
 
-import importlib
 import logging
 import queue
 import threading
@@ -60,7 +59,7 @@ from schemas import keys
 from schemas.codec import Decoder, encode, encode_lifecycle, encode_track_update
 from schemas.messages import ENCODING_SCHEMA, EndOfStream, EventBatch
 from services.common.flow import Acker, CreditGate
-from services.common.runtime import CheckFailed, ServiceRuntime
+from services.common.runtime import CheckFailed, ServiceRuntime, load_factory
 from services.tracker.dispatch import Dispatcher, Result
 from services.tracker.windows import step_windows
 
@@ -129,14 +128,7 @@ def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
     if cfg.sample_us is not None:
         overrides.setdefault("output", {})["sample_us"] = cfg.sample_us
     core_cfg = load_config(cfg.core_config, preset=cfg.preset, overrides=overrides)
-    mod_name, sep, attr = cfg.tracker_impl.partition(":")
-    if not sep:
-        raise ConfigError(f"tracker_impl {cfg.tracker_impl!r} is not module:factory")
-    try:
-        factory = getattr(importlib.import_module(mod_name), attr)
-    except (ImportError, AttributeError) as e:
-        raise ConfigError(f"cannot load tracker implementation {cfg.tracker_impl!r}: {e}") from e
-    return factory, core_cfg
+    return load_factory(cfg.tracker_impl, "tracker implementation"), core_cfg
 
 
 class _Stream:
