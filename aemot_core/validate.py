@@ -91,6 +91,9 @@ def check_events(events: np.ndarray, width: int, height: int, last_t: int | None
         if col.dtype.kind not in "iuf b":
             raise InputError(f"event field {name!r} has non-numeric dtype {col.dtype}; "
                              f"expected integers (t in µs)")
+        if col.ndim != 1:
+            raise InputError(f"event field {name!r} holds {col.shape[1:]} values per event; "
+                             f"expected one scalar per event")
     n = events.shape[0]
     bad_finite = np.zeros(n, bool)
     for col in (xs, ys, ps, ts):
@@ -115,15 +118,17 @@ def check_events(events: np.ndarray, width: int, height: int, last_t: int | None
 
     if ts.dtype.kind == "f":
         frac = ~bad_finite & (ts != np.floor(np.where(bad_finite, 0, ts)))
-        if frac.any() and policy == "raise":
-            i = _first(frac)
-            raise InputError(f"event {index_offset + i}: timestamp {ts[i]!r} is not a whole "
-                             f"number of microseconds; convert t to integer µs")
-    # timestamps must fit int64 µs (e.g. a float 1e30 or a uint64 >= 2**63 would wrap)
+        if frac.any():
+            if policy == "raise":
+                i = _first(frac)
+                raise InputError(f"event {index_offset + i}: timestamp {ts[i]!r} is not a "
+                                 f"whole number of microseconds; convert t to integer µs")
+            bad_range = bad_range | frac
+    # timestamps must fit int64 µs (e.g. a float 1e30 or a uint64 >= 2**63 would wrap);
+    # compared in float64 (a float16 column would overflow casting 2**62 to its own type)
     if ts.dtype.kind == "f" or (ts.dtype.kind == "u" and ts.dtype.itemsize >= 8):
-        with np.errstate(invalid="ignore"):
-            big = ~bad_finite & ((np.where(bad_finite, 0, ts) > 2.0 ** 62)
-                                 | (np.where(bad_finite, 0, ts) < -(2.0 ** 62)))
+        t_f64 = np.where(bad_finite, 0, ts).astype(np.float64)
+        big = ~bad_finite & ((t_f64 > 2.0 ** 62) | (t_f64 < -(2.0 ** 62)))
         if big.any():
             if policy == "raise":
                 i = _first(big)

@@ -240,3 +240,17 @@ def test_tracker_constructor_rejects_bad_arguments(kwargs, pattern):
     args.update(kwargs)
     with pytest.raises(ConfigError, match=pattern):
         Tracker(**args)
+
+
+def test_fractional_timestamps_are_dropped_and_counted_in_drop_mode():
+    """A float t with a fraction is no whole µs: raise names it, drop mode drops and counts it."""
+    from aemot_core.validate import DropCounts, check_events
+
+    ev = np.zeros(4, [("x", "i4"), ("y", "i4"), ("p", "i1"), ("t", "f8")])
+    ev["t"] = [10.0, 20.5, 30.0, 40.0]
+    drops = DropCounts()
+    cols = check_events(ev, 50, 50, None, "drop", drops)
+    assert cols.t.tolist() == [10, 30, 40]
+    assert drops.total() == 1
+    with pytest.raises(InputError, match="not a whole number"):
+        check_events(ev, 50, 50, None, "raise", DropCounts())

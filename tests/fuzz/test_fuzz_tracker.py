@@ -55,7 +55,7 @@ def event_arrays(draw, max_n=40):
     names = {"x": "x", "y": "y", "p": draw(st.sampled_from(["p", "polarity", "pol"])),
              "t": draw(st.sampled_from(["t", "t_us", "ts", "timestamp"]))}
     order = draw(st.permutations(["x", "y", "p", "t"]))
-    # float16 t is covered by its own (xfail) test below
+    # float16 t is covered by its own test below
     dtypes = {k: draw(st.sampled_from(NUMERIC if k != "t" else [d for d in NUMERIC if d != "<f2"]))
               for k in order}
     cols = {k: draw(column(dtypes[k], n)) for k in order}
@@ -132,13 +132,6 @@ def test_check_events_wrong_shapes_and_dtypes(bad, policy):
         check_events(bad, W, H, None, policy, DropCounts())
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "BUG: check_events accepts structured fields with a sub-array shape (e.g. ('t', 'i8', (2,)) "
-    "or ('x', 'i4', (2,))): the dtype-kind check passes (kind 'i'), then "
-    "np.where(bad_finite, -1, xs) / np.where(bad_finite, 0, ts) (validate.py ~l.104-106) raises "
-    "a bare numpy ValueError 'operands could not be broadcast together with shapes (3,) () "
-    "(3,2)' instead of InputError - in both 'raise' and 'drop' mode, so Tracker.process in "
-    "drop mode raises."))
 @pytest.mark.parametrize("policy", ["raise", "drop"])
 @pytest.mark.parametrize("field", ["x", "t"])
 def test_check_events_subarray_field(field, policy):
@@ -147,13 +140,6 @@ def test_check_events_subarray_field(field, policy):
         check_events(np.zeros(3, dt), W, H, None, policy, DropCounts())
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeWarning, reason=(
-    "BUG (minor): a float16 timestamp field makes check_events emit 'RuntimeWarning: overflow "
-    "encountered in cast' on every batch, even an empty one: validate.py ~l.125 compares the "
-    "f2 column with 2.0**62, which numpy casts to float16 (overflow -> inf). Under the "
-    "project's pytest config (filterwarnings=error) or `python -W error` this is an exception "
-    "that is not InputError; otherwise log noise. Fix: compare in float64 "
-    "(ts.astype(np.float64)) or reject float16 t (it cannot hold µs timestamps > 65504)."))
 @pytest.mark.parametrize("policy", ["raise", "drop"])
 @pytest.mark.parametrize("n", [0, 3])
 def test_check_events_float16_t(n, policy):
