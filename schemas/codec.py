@@ -72,7 +72,8 @@ def encode(msg: _Message) -> bytes:
 def _as_bytes(payload: Any) -> bytes:
     if isinstance(payload, (bytes, bytearray, memoryview)):
         return bytes(payload)
-    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
+    # zenoh.ZBytes has a no-argument to_bytes(); so does every Python int, which is not a payload
+    to_bytes = None if isinstance(payload, int) else getattr(payload, "to_bytes", None)
     if to_bytes is not None:
         return to_bytes()
     raise WireSchemaError("not_msgpack", f"payload of type {type(payload).__name__} is not bytes")
@@ -113,7 +114,8 @@ def decode(payload: Any, expect: str | tuple[str, ...] | None = None) -> _Messag
         raise WireSchemaError("no_version", "message has no schema version field 'v'")
     version = obj["v"]
     kind = obj.get("type")
-    if version != SCHEMA_VERSION or isinstance(version, bool):
+    # the version is the integer 1: not True, not 1.0
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise WireSchemaError(
             "unknown_version",
             f"unknown schema version v={version!r} for message type {kind!r}; this build reads "

@@ -131,11 +131,6 @@ def test_wrong_versions(kind, version):
     assert err.kind == "unknown_version", err.kind
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: v=1.0 (msgpack float64) is accepted as schema version 1. codec.decode only checks "
-    "`version != SCHEMA_VERSION or isinstance(version, bool)` and 1.0 == 1; the model's "
-    "`v: Literal[1]` then accepts 1.0 too (pydantic Literal matches by equality even in strict "
-    "mode). README/messages say v is the *integer* 1 and readers reject wrong types."))
 @pytest.mark.parametrize("kind", TYPES)
 def test_float_version_rejected(kind):
     obj = msgpack.unpackb(VALID[kind], raw=False)
@@ -189,12 +184,6 @@ def test_non_bytes_payload(payload):
     assert codec.Decoder("fuzz", log_every_s=1e9)(payload) is None
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError, reason=(
-    "BUG: codec._as_bytes duck-types zenoh.ZBytes by `getattr(payload, 'to_bytes')`, which "
-    "every Python int also has: int.to_bytes() with the defaults (length=1, big) raises "
-    "OverflowError for ints < 0 or > 255 - not WireSchemaError - so Decoder.__call__ (which "
-    "catches only WireSchemaError) lets it escape; ints 0..255 are silently decoded as a "
-    "1-byte msgpack payload instead of being rejected as 'payload of type int is not bytes'."))
 @pytest.mark.parametrize("payload", [-1, 256, 2 ** 70])
 def test_int_payload_rejected(payload):
     assert codec.Decoder("fuzz", log_every_s=1e9)(payload) is None
