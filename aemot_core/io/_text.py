@@ -26,6 +26,7 @@ from __future__ import annotations
 import io
 import logging
 import re
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -148,19 +149,28 @@ class TextSource(EventSource):
         logger.info("%s: no header; reading columns as %s", self.path, ",".join(order))
         return order
 
+    def _loadtxt(self, block: bytes, kw: dict) -> np.ndarray:
+        """``np.loadtxt`` of a block as int64 (µs), or float64 once fractional times are seen."""
+        arr = None
+        if not self._t_float:
+            try:
+                arr = np.loadtxt(io.BytesIO(block), dtype=np.int64, **kw)
+            except ValueError:
+                self._t_float = True  # e.g. "0.000123" time stamps; from now on floats
+        if arr is None:
+            arr = np.loadtxt(io.BytesIO(block), dtype=np.float64, **kw)
+        return arr
+
     def _parse(self, block: bytes, line_no: int) -> np.ndarray:
         """Parse a block of whole lines into EVENT_DTYPE."""
         delim = self._sep.decode() if self._sep else None
         kw = dict(delimiter=delim, comments=("#", "%"), usecols=self._usecols, ndmin=2)
-        arr = None
         try:
-            if not self._t_float:
-                try:
-                    arr = np.loadtxt(io.BytesIO(block), dtype=np.int64, **kw)
-                except ValueError:
-                    self._t_float = True  # e.g. "0.000123" time stamps; from now on floats
-            if arr is None:
-                arr = np.loadtxt(io.BytesIO(block), dtype=np.float64, **kw)
+            with warnings.catch_warnings():
+                # a block of comment lines only is simply empty (numpy warns "no data")
+                warnings.filterwarnings("ignore", message=".*input contained no data",
+                                        category=UserWarning)
+                arr = self._loadtxt(block, kw)
         except ValueError as e:
             raise FormatError(
                 f"{self.path}: bad text line in the block starting at line {line_no + 1} ({e}); "

@@ -146,13 +146,6 @@ def test_aedat4_header_bitflip(tmp_path, rel, offset, bit):
         f"rc={proc.returncode}; stderr tail: {proc.stderr.decode(errors='replace')[-300:]}")
 
 
-@pytest.mark.xfail(strict=True, raises=UserWarning, reason=(
-    "BUG (minor): a text file whose last block holds only comment lines (e.g. a trailing "
-    "'#' line) makes io/_text.py:_parse call np.loadtxt on a block with no data rows, which "
-    "emits numpy's 'UserWarning: loadtxt: input contained no data'. The events are read "
-    "correctly, but under filterwarnings=error (this project's pytest config) or -W error "
-    "read_events raises UserWarning instead of returning. Fix: skip blocks with no data "
-    "lines or call loadtxt under warnings.catch_warnings()."))
 @pytest.mark.parametrize("content", [b"t,x,y,p\n1,2,3,4\n#", b"x,y,p,t\n1,2,1,4\n# end"])
 def test_csv_comment_only_block_warns(tmp_path, content):
     import warnings
