@@ -17,7 +17,7 @@ request is left pending.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +51,60 @@ def _answer(tracker: Tracker, classify: Classify | None, reqs: list[np.ndarray],
                          f"{r.shape[0]} patches")
     stats.verdict_batches += 1
     return tracker.apply_verdicts(r["track_id"], probs)
+
+
+def step_windows(tracker: Tracker, events: np.ndarray, D: int
+                 ) -> Iterator[tuple[TrackUpdates, int | None]]:
+    """Process one batch in verdict-window steps, yielding ``(updates, closed)`` per step.
+
+    The batch is validated once (a bad batch raises before any state changes, or, with
+    ``on_invalid="drop"``, its bad events are dropped) and cut at exactly the global
+    accepted-event indices where verdicts are due, so the cuts never depend on how the stream
+    was batched. ``closed`` is ``k`` when the step ended at index ``(k + 1) D`` (``D > 0``), the
+    event index of the requesting event (``D = 0``), otherwise None. Each step's updates are
+    expressed in input events (assignments of dropped events are -2).
+
+    Used by :func:`run_offline` and by the tracker service.
+    """
+    n_in = int(events.shape[0])
+    cols = tracker.prepare(events)
+    n = cols.t.shape[0]
+    keep = getattr(cols, "keep", None)
+    keep_idx = None if keep is None else np.flatnonzero(keep)
+    in_pos = 0
+
+    def to_input(upd: TrackUpdates, a: int, b: int) -> TrackUpdates:
+        # express a segment of accepted events [a, b) in input events (drops = -2)
+        nonlocal in_pos
+        if keep_idx is None:
+            return upd
+        end = n_in if b >= n else int(keep_idx[b - 1]) + 1 if b > a else in_pos
+        if upd.assignments is not None:
+            full = np.full(end - in_pos, -2, np.int64)
+            full[keep_idx[a:b] - in_pos] = upd.assignments
+            upd.assignments = full
+        upd.n_events = end - in_pos
+        in_pos = end
+        return upd
+
+    if n == 0:
+        if n_in:  # every event dropped: report them
+            upd, _ = tracker.process_columns(cols, 0, 0, stop_on_request=False)
+            yield to_input(upd, 0, 0), None
+        return
+    pos = 0
+    while pos < n:
+        start = pos
+        if D == 0:
+            upd, pos = tracker.process_columns(cols, pos, n, stop_on_request=True)
+            closed = int(upd.requests["event_index"][-1]) if upd.requests.shape[0] else None
+        else:
+            g = int(tracker.events_processed)
+            boundary = (g // D + 1) * D
+            upd, pos = tracker.process_columns(cols, pos, min(n, pos + boundary - g),
+                                               stop_on_request=False)
+            closed = boundary // D - 1 if int(tracker.events_processed) == boundary else None
+        yield to_input(upd, start, pos), closed
 
 
 def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classify | None = None,
@@ -91,53 +145,14 @@ def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classi
 
     for chunk in chunks:
         n_in = int(chunk.shape[0])
-        cols = tracker.prepare(chunk)
-        n = cols.t.shape[0]
-        keep_idx = None if cols.keep is None else np.flatnonzero(cols.keep)
-        in_pos = 0
-
-        def to_input(upd: TrackUpdates, a: int, b: int) -> TrackUpdates:
-            # express a segment of accepted events [a, b) in input events (drops = -2)
-            nonlocal in_pos
-            if keep_idx is None:
-                return upd
-            end = n_in if b >= n else int(keep_idx[b - 1]) + 1 if b > a else in_pos
-            if upd.assignments is not None:
-                full = np.full(end - in_pos, -2, np.int64)
-                full[keep_idx[a:b] - in_pos] = upd.assignments
-                upd.assignments = full
-            upd.n_events = end - in_pos
-            in_pos = end
-            return upd
-
-        pos = 0
-        if n == 0 and keep_idx is not None:
-            emit(to_input(TrackUpdates(assignments=np.zeros(0, np.int64)
-                                       if tracker.config.output.record_assignments else None),
-                          0, 0))
-        while pos < n:
-            start = pos
-            if D == 0:
-                upd, pos = tracker.process_columns(cols, pos, n, stop_on_request=True)
-                emit(to_input(upd, start, pos))
-                if upd.requests.shape[0]:
-                    stats.requests += upd.requests.shape[0]
-                    pend_r.append(upd.requests)
-                    pend_p.append(upd.patches)
-                    flush()
-                continue
-            g = tracker.events_processed
-            boundary = (g // D + 1) * D
-            end = min(n, pos + (boundary - g))
-            upd, pos = tracker.process_columns(cols, pos, end, stop_on_request=False)
-            emit(to_input(upd, start, pos))
+        for upd, closed in step_windows(tracker, chunk, D):
+            emit(upd)
             if upd.requests.shape[0]:
                 stats.requests += upd.requests.shape[0]
                 pend_r.append(upd.requests)
                 pend_p.append(upd.patches)
-            if tracker.events_processed == boundary:
+            if closed is not None:
                 flush()
-        tracker._n_input += n_in  # noqa: SLF001 - the runner is part of the tracker's API
         stats.events += n_in
         stats.chunks += 1
         if on_chunk is not None:

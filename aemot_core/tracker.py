@@ -239,17 +239,20 @@ class Tracker:
 
     # ------------------------------------------------------------------ processing
     def prepare(self, events: np.ndarray) -> EventColumns:
-        """Validate ``events`` (see :func:`aemot_core.validate.check_events`)."""
-        last_t = self.t_us
-        return check_events(events, self.width, self.height, last_t, self.on_invalid,
+        """Validate ``events`` (see :func:`aemot_core.validate.check_events`) and count them.
+
+        Every batch enters the tracker through here, once.
+        """
+        cols = check_events(events, self.width, self.height, self.t_us, self.on_invalid,
                             self.drops, index_offset=self._n_input)
+        self._n_input += int(events.shape[0])
+        return cols
 
     def process(self, events: np.ndarray) -> TrackUpdates:
         """Process a batch of events of any length; return what it produced."""
         cols = self.prepare(events)
         n_in = int(events.shape[0])
         upd, _ = self.process_columns(cols, 0, cols.t.shape[0], stop_on_request=False)
-        self._n_input += n_in
         upd.n_events = n_in
         if self.config.output.record_assignments and cols.keep is not None:
             full = np.full(n_in, -2, np.int64)

@@ -61,7 +61,7 @@ from schemas.messages import ENCODING_SCHEMA, EndOfStream, EventBatch
 from services.common.flow import Acker, CreditGate
 from services.common.runtime import CheckFailed, ServiceRuntime, load_factory
 from services.tracker.dispatch import Dispatcher, Result
-from services.tracker.windows import step_windows
+from aemot_core.runner import step_windows
 
 log = logging.getLogger(__name__)
 

@@ -159,7 +159,7 @@ def offline_reference(events: np.ndarray, D: int, chunk: int = 7919) -> tuple[Fa
     tr = FakeTracker()
     samples = []
     pending: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
-    from services.tracker.windows import step_windows
+    from aemot_core.runner import step_windows
 
     for s in range(0, events.shape[0], chunk):
         for upd, closed in step_windows(tr, events[s:s + chunk], D):

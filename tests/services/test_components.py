@@ -13,7 +13,7 @@ from aemot_core.outputs import LIFECYCLE_DTYPE, SAMPLE_DTYPE, TrackStatus, read_
 from services.common.transport import TransportConfig, make_zenoh_config
 from services.sink.writers import CsvStreamWriter, ParquetStreamWriter
 from services.source.service import parse_speed, split_batches
-from services.tracker.windows import step_windows
+from aemot_core.runner import step_windows
 from tests.services.fakes import FakeTracker, make_events
 
 
