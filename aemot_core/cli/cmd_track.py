@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from aemot_core.cli.common import build_config, config_options, fail
+from aemot_core.cli.common import config_options, fail, tracking_config
 from aemot_core.errors import AemotError
 from aemot_core.outputs import LifecycleCsvWriter, TrackCsvWriter
 
@@ -77,13 +77,9 @@ def command(input_path, output, width, height, sample_us, valid_only, lifecycle,
             raise click.UsageError(
                 f"{input_path}: the file does not say its sensor size; pass --width and --height")
         classify, model_thr, vdesc = make_classify(classifier_path, no_classifier)
-        extra: dict = {"validation": {"mode": "rule" if no_classifier else "classifier"}}
-        thr = threshold if threshold is not None else model_thr
-        if thr is not None:
-            extra["validation"]["threshold"] = thr
-        if sample_us is not None:
-            extra["output"] = {"sample_us": sample_us}
-        cfg = build_config(config_path, preset, set_, extra)
+        cfg = tracking_config(config_path, preset, set_,
+                              "rule" if no_classifier else "classifier",
+                              threshold if threshold is not None else model_thr, sample_us)
         tracker = Tracker(cfg, src.width, src.height, on_invalid=on_invalid)
         n_total = getattr(src, "n_events", None)
         show = sys.stderr.isatty() if progress is None else progress
@@ -101,9 +97,9 @@ def command(input_path, output, width, height, sample_us, valid_only, lifecycle,
                 if life_w is not None and upd.lifecycle.shape[0]:
                     life_w.write(upd.lifecycle)
 
-            stats = run_offline(tracker, src, classify=classify,
-                                verdict_delay_events=verdict_delay_events, on_updates=on_updates,
-                                on_chunk=(bar.update if bar is not None else None))
+            run_offline(tracker, src, classify=classify,
+                        verdict_delay_events=verdict_delay_events, on_updates=on_updates,
+                        on_chunk=(bar.update if bar is not None else None))
             rows = tw.rows
         if life_w is not None:
             life_w.close()

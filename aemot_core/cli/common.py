@@ -52,9 +52,24 @@ def build_config(config_path: str | None, preset: str, set_: tuple[str, ...],
     return load_config(config_path, preset=preset, overrides=overrides)
 
 
+def tracking_config(config_path: str | None, preset: str, set_, mode: str,
+                    threshold: float | None = None, sample_us: int | None = None) -> AemotConfig:
+    """The tracker configuration of ``aemot track`` and of the tracker service.
+
+    Precedence: preset < config file < ``--set`` < validation mode, verdict threshold and sample
+    tick given as options.
+    """
+    extra: dict[str, Any] = {"validation": {"mode": mode}}
+    if threshold is not None:
+        extra["validation"]["threshold"] = threshold
+    if sample_us is not None:
+        extra["output"] = {"sample_us": sample_us}
+    return build_config(config_path, preset, tuple(set_), extra)
+
+
 def fail(err: Exception) -> None:
     """Report an expected error as a one-line CLI error (exit code 2)."""
     raise click.ClickException(str(err)) from err
 
 
-__all__ = ["AemotError", "build_config", "config_options", "fail", "parse_set"]
+__all__ = ["AemotError", "build_config", "config_options", "fail", "parse_set", "tracking_config"]

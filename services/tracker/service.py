@@ -112,22 +112,16 @@ def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
     ConfigError
         Unknown plug-in, or a bad tracker configuration.
     """
-    from aemot_core.cli.common import parse_set
-    from aemot_core.config import load_config
+    from aemot_core.cli.common import tracking_config
 
-    # Same precedence as `aemot track`: --set, then mode / threshold / sample_us on top.
-    overrides: dict[str, Any] = parse_set(cfg.set_overrides)
-    overrides.setdefault("validation", {})["mode"] = cfg.validation
     thr = cfg.threshold
     if thr is None and cfg.validation == "classifier":
         from aemot_core.classifier import PatchClassifier
 
         thr = float(PatchClassifier(cfg.model_path).threshold)
-    if thr is not None:
-        overrides["validation"]["threshold"] = thr
-    if cfg.sample_us is not None:
-        overrides.setdefault("output", {})["sample_us"] = cfg.sample_us
-    core_cfg = load_config(cfg.core_config, preset=cfg.preset, overrides=overrides)
+    # the same configuration as `aemot track` with the same options
+    core_cfg = tracking_config(cfg.core_config, cfg.preset, cfg.set_overrides, cfg.validation,
+                               thr, cfg.sample_us)
     return load_factory(cfg.tracker_impl, "tracker implementation"), core_cfg
 
 
