@@ -11,7 +11,7 @@ Steps (all seeded; the result depends only on the code versions):
 2. run the tracker (``bees`` configuration, oracle verdicts) on each and collect the labelled
    patches into ``DIR/default_patches.npz`` (``aemot patches``);
 3. train with the default :class:`~aemot_core.classifier.train.TrainSettings` (seed 0, one
-   thread) and write ``MODEL`` (default: the packaged ``default.onnx``) and its card
+   thread, threshold rule ``"f0.5"`` on the validation split) and write ``MODEL`` (default: the packaged ``default.onnx``) and its card
    ``MODEL.json``.
 
 This is equivalent to ``aemot simulate`` for each scene, then ``aemot patches SCENES... -o
@@ -85,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     with threadpool_limits(limits=1):
         m = build_default(a.work, a.out)
     t = m["test"]
-    logger.info("wrote %s: test accuracy %.4f, ROC-AUC %.4f, threshold %.3f", a.out,
-                t["accuracy"], t["roc_auc"], m["threshold"])
+    logger.info("wrote %s: test accuracy %.4f, ROC-AUC %.4f, threshold %.3f (%s)", a.out,
+                t["accuracy"], t["roc_auc"], m["threshold"], m.get("threshold_rule"))
     return 0
 
 

@@ -13,7 +13,8 @@ Graph contract (what :class:`PatchClassifier` accepts):
   :func:`aemot_core.classifier.normalize.normalize_patches`;
 * first output: the probability, shape ``[N, 1]`` or ``[N]``;
 * ``metadata_props``: ``normalisation`` (required; must be one this code implements),
-  ``threshold`` (decision threshold in (0, 1); 0.5 if absent), plus training provenance
+  ``threshold`` (decision threshold in (0, 1); 0.5 if absent), ``threshold_rule`` (how
+  training chose it, informative only), plus training provenance
   (``accuracy``, ``roc_auc``, ``n_train``, ``dataset_sha256``, ``seed``, ``date``, ...).
 
 Models built by :func:`build_mlp_onnx` name the input ``patch`` and the output ``prob``.
@@ -320,6 +321,9 @@ class PatchClassifier:
             )
         self.normalisation = norm
         self.threshold = self._parse_threshold(self.metadata.get("threshold"))
+        #: How the training chose :attr:`threshold` (metadata ``threshold_rule``, e.g.
+        #: ``"f0.5"``); None for models that do not say.
+        self.threshold_rule = self.metadata.get("threshold_rule")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(intra_op_num_threads)
         opts.inter_op_num_threads = 1

@@ -15,7 +15,8 @@ Procedure (:func:`train_classifier`), all seeded:
 3. run Adam epochs (``partial_fit``), keep the weights of the epoch with the lowest
    validation log-loss, stop after ``patience`` epochs without improvement;
    (optionally showing each patch under a random centre-preserving symmetry each epoch);
-4. choose the decision threshold on the validation set (``threshold_rule``);
+4. choose the decision threshold on the validation set (``threshold_rule``, by default
+   ``"f0.5"``: class-balanced F-beta with beta = 0.5, see :func:`choose_threshold`);
 5. report accuracy (at the threshold and at 0.5), ROC-AUC, precision and recall on the test
    set, which played no part in 3 or 4;
 6. build the ONNX model with the metrics and the provenance in its ``metadata_props``.
@@ -44,8 +45,14 @@ logger = logging.getLogger(__name__)
 #: Hidden layer sizes of the paper's network.
 HIDDEN = (128, 64)
 
-#: Threshold rules :func:`train_classifier` understands.
-THRESHOLD_RULES = ("youden", "accuracy", "precision90")
+#: Threshold rules :func:`train_classifier` understands (see :func:`choose_threshold`).
+THRESHOLD_RULES = ("f0.5", "youden", "accuracy", "precision90")
+
+#: The default rule (``aemot train-classifier``, the shipped default model).
+DEFAULT_THRESHOLD_RULE = "f0.5"
+
+#: beta of the ``"f0.5"`` rule: precision weighs 1/beta = 2 times as much as recall.
+F_BETA = 0.5
 
 
 @dataclass(frozen=True)
@@ -70,9 +77,12 @@ class TrainSettings:
     l2 : float
         L2 penalty (scikit-learn ``alpha``).
     threshold_rule : str
-        ``"youden"`` (maximise TPR - FPR on validation), ``"accuracy"`` (maximise balanced
+        ``"f0.5"`` (the default: maximise the class-balanced F-beta score with beta = 0.5 on
+        validation, i.e. precision counts twice as much as recall), ``"youden"`` (maximise
+        TPR - FPR on validation; the default before), ``"accuracy"`` (maximise balanced
         accuracy; the same as Youden), ``"precision90"`` (lowest threshold whose validation
-        precision is >= 0.9), or a number in (0, 1) given as a string, used as is.
+        precision is >= 0.9), or a number in (0, 1) given as a string, used as is. See
+        :func:`choose_threshold` for why the default favours precision.
     n_threads : int
         BLAS threads during training.
     augment : bool
@@ -90,7 +100,7 @@ class TrainSettings:
     batch_size: int = 256
     learning_rate: float = 1e-3
     l2: float = 1e-4
-    threshold_rule: str = "youden"
+    threshold_rule: str = DEFAULT_THRESHOLD_RULE
     n_threads: int = 1
     augment: bool = True
 
@@ -217,6 +227,54 @@ def augment_patches(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
 def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
     """Decision threshold on probabilities ``p`` for labels ``y`` by ``rule``.
 
+    Called on the model's own held-out validation patches (never on tracking results), so the
+    threshold is a property of the model and its training data, not of an evaluation scene.
+
+    Rules (``prob >= threshold`` is a positive; TPR / FPR = per-class rates on ``y``):
+
+    ``"f0.5"`` (default)
+        Maximise F_beta = (1 + beta²) P R / (beta² P + R) with beta = 0.5 (:data:`F_BETA`),
+        where R = TPR and P is the **class-balanced** precision TPR / (TPR + FPR), i.e. the
+        precision the classifier would have if both classes were equally frequent. Balanced, because the class mix of a patch dataset is an
+        artefact of which scenes were collected and how long their tracks lived (a clutter-only
+        scene adds only negatives), and training already weighs the classes equally
+        (:func:`_class_weights`); the plain precision would move the threshold with that mix
+        (``"precision90"`` is met by almost any threshold when 63 % of the patches are
+        positive).
+    ``"youden"`` / ``"accuracy"``
+        Maximise TPR - FPR (= balanced accuracy - 1/2): recall and specificity weigh the same.
+    ``"precision90"``
+        Lowest threshold whose (plain) validation precision is >= 0.9.
+    a number in (0, 1)
+        Used as is.
+
+    Why the default favours precision: the threshold is applied per patch, but the tracker
+    decides per *track*, from a FIFO of the last ``validation.buffer_size`` (15) verdicts, one
+    per 50 events: promote when all 15 are positive, delete a candidate when at most half are
+    (``candidate_reject="majority"``). The per-patch operating point compounds, unevenly:
+
+    * a false candidate is promoted only by 15 positives in a row. Independent errors at a
+      per-patch false-positive rate f would give f**15 (≈ 1e-25 at f = 2 %), so the false
+      tracks that do get promoted are the ones whose patches *persistently* look like an
+      object (correlated errors, e.g. a bee-sized piece of foliage). Those sit in the upper
+      tail of the negative score distribution, and only a higher per-patch threshold removes
+      them: per-patch precision is what buys track precision;
+    * a true track is not lost by a few negative verdicts: it is deleted only when at most 7
+      of 15 are positive, which at a per-patch recall r ≈ 0.94 is practically impossible; it
+      is promoted later instead. With independent verdicts the expected number of verdicts to
+      the first run of 15 positives is (1 - r**15) / ((1 - r) r**15): 21 at r = 0.962 (the
+      Youden point of the default model), 25 at r = 0.942 (its F0.5 point), 39 at r = 0.90,
+      against the minimum of 15. Measured verdicts are correlated (the errors are on the first
+      few requests of a track), so the delay is smaller; it is still a cost per track, paid as
+      latency and as the recall of short-lived objects.
+
+    So per-patch recall is cheaper than per-patch precision, but not free, and it gets
+    expensive quickly as r falls (the r**15 term): beta = 0.5 weighs precision twice, a
+    moderate and conventional choice; it is not tuned on any tracking result. The track-level
+    FIFO cannot be simulated on the validation split itself: patches collected with oracle
+    verdicts end negative tracks after at most 15 requests (median 2), so there are almost no
+    negative tracks long enough to be promoted at any threshold.
+
     Parameters
     ----------
     y : numpy.ndarray
@@ -244,8 +302,15 @@ def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
     fp = (pred & (y == 0)).sum(axis=1)
     tpr = tp / max(int((y == 1).sum()), 1)
     fpr = fp / max(int((y == 0).sum()), 1)
-    if rule in ("youden", "accuracy"):
-        score = tpr - fpr
+    if rule in ("youden", "accuracy", "f0.5"):
+        if rule == "f0.5":
+            b2 = F_BETA * F_BETA
+            bal_precision = np.where(tpr + fpr > 0, tpr / np.maximum(tpr + fpr, 1e-300), 0.0)
+            denom = b2 * bal_precision + tpr
+            score = np.where(denom > 0, (1 + b2) * bal_precision * tpr
+                             / np.maximum(denom, 1e-300), 0.0)
+        else:
+            score = tpr - fpr
         best = np.flatnonzero(score >= score.max() - 1e-12)
         return float(cand[best[best.size // 2]])  # a maximiser, in the middle of the ties
     precision = np.where(tp + fp > 0, tp / np.maximum(tp + fp, 1), 0.0)
@@ -379,6 +444,7 @@ def train_classifier(
     seconds = time.perf_counter() - t0
     metrics = {
         "threshold": threshold,
+        "threshold_rule": settings.threshold_rule,
         "test": test,
         "validation": binary_metrics(y_va, p_va, threshold),
         "n_train": int(train_idx.shape[0]),
@@ -426,6 +492,7 @@ def _metadata(ds: PatchDataset, s: TrainSettings, m: dict) -> dict[str, str]:
     ]
     return {
         "threshold": f"{m['threshold']:.6f}",
+        "threshold_rule": s.threshold_rule,
         "accuracy": f"{t['accuracy']:.6f}",
         "balanced_accuracy": f"{t['balanced_accuracy']:.6f}",
         "roc_auc": f"{t['roc_auc']:.6f}",

@@ -31,8 +31,10 @@ import click
               help="Fraction of each class held out (by whole tracks) for the test report.")
 @click.option("--val-fraction", default=0.15, show_default=True,
               help="Fraction of each class (by whole tracks) for epoch and threshold choice.")
-@click.option("--threshold", "threshold_rule", default="youden", show_default=True,
-              help="Threshold rule: youden, accuracy, precision90, or a number in (0, 1).")
+@click.option("--threshold", "threshold_rule", default="f0.5", show_default=True,
+              help="Threshold rule, chosen on the validation split: f0.5 (class-balanced "
+                   "F-beta, beta 0.5: favours precision), youden, accuracy, precision90, or a "
+                   "number in (0, 1).")
 @click.option("--threads", default=1, show_default=True, help="BLAS threads for training.")
 @click.option("--card/--no-card", default=True, show_default=True,
               help="Also write MODEL.json with metrics and provenance.")

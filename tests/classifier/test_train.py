@@ -9,6 +9,8 @@ from onnx import numpy_helper
 
 from aemot_core.classifier.dataset import PatchDataset, empty_meta
 from aemot_core.classifier.train import (
+    DEFAULT_THRESHOLD_RULE,
+    THRESHOLD_RULES,
     TrainSettings,
     choose_threshold,
     group_split,
@@ -83,6 +85,42 @@ def test_threshold_rules():
     pred = p >= thr90
     assert (y[pred] == 1).all()
     assert choose_threshold(y, p, "0.25") == 0.25
+
+
+def _overlapping_scores(n_pos=2000, n_neg=1000, seed=0):
+    rng = np.random.default_rng(seed)
+    y = np.r_[np.ones(n_pos, np.int64), np.zeros(n_neg, np.int64)]
+    logit = np.r_[rng.normal(1.0, 1.0, n_pos), rng.normal(-1.0, 1.0, n_neg)]
+    return y, 1 / (1 + np.exp(-logit))
+
+
+def test_f05_rule_is_the_default_and_favours_precision():
+    assert DEFAULT_THRESHOLD_RULE == "f0.5" == TrainSettings().threshold_rule
+    assert {"f0.5", "youden", "accuracy", "precision90"} <= set(THRESHOLD_RULES)
+    y, p = _overlapping_scores()
+    thr_f, thr_y = choose_threshold(y, p, "f0.5"), choose_threshold(y, p, "youden")
+    # Equal-variance classes at logit +-1: Youden's point is near logit 0, F0.5 above it.
+    assert abs(np.log(thr_y / (1 - thr_y))) < 0.4
+    assert thr_f > thr_y + 0.1
+    fpr = lambda t: (p[y == 0] >= t).mean()
+    tpr = lambda t: (p[y == 1] >= t).mean()
+    assert fpr(thr_f) < fpr(thr_y) and tpr(thr_f) < tpr(thr_y)
+    # The chosen point maximises the class-balanced F0.5 over a grid (up to the grid step).
+    def f05(t):
+        prec = tpr(t) / (tpr(t) + fpr(t))
+        return 1.25 * prec * tpr(t) / (0.25 * prec + tpr(t))
+    assert f05(thr_f) >= max(f05(t) for t in np.linspace(0.01, 0.9, 90)) - 1e-3
+
+
+def test_f05_rule_does_not_depend_on_the_class_mix():
+    """Balanced precision: repeating every negative 5 times leaves the f0.5 threshold alone
+    (plain precision, as in 'precision90', would move it)."""
+    y, p = _overlapping_scores()
+    neg = y == 0
+    y5 = np.r_[y, np.repeat(y[neg], 4)]
+    p5 = np.r_[p, np.repeat(p[neg], 4)]
+    assert choose_threshold(y5, p5, "f0.5") == pytest.approx(choose_threshold(y, p, "f0.5"))
+    assert choose_threshold(y5, p5, "precision90") != choose_threshold(y, p, "precision90")
 
 
 def test_refuses_tiny_or_one_class_data():
