@@ -37,6 +37,10 @@ from services.common.transport import transport_options
               type=click.FloatRange(min=0, min_open=True), help="Parquet row-group period.")
 @click.option("--summary-s", default=5.0, show_default=True,
               type=click.FloatRange(min=0, min_open=True), help="Live summary period.")
+@click.option("--stall-s", default=5.0, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
+              help="Report a started stream as stalled (status unhealthy) after this long "
+                   "without a message.")
 @click.option("--exit-on-eos", default=0, show_default=True, type=click.IntRange(0),
               help="Exit after this many streams ended (0 = run until stopped).")
 @click.option("--summary-json", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -44,7 +48,8 @@ from services.common.transport import transport_options
 @transport_options("sink")
 def command(out_dir: Path, camera: str, site_filter: str | None, formats: tuple[str, ...],
             valid_only: bool, no_lifecycle: bool, rotate_rows: int | None,
-            rotate_s: float | None, flush_s: float, summary_s: float, exit_on_eos: int,
+            rotate_s: float | None, flush_s: float, summary_s: float, stall_s: float,
+            exit_on_eos: int,
             summary_json: Path | None, transport: Any, site: str, instance_id: str,
             verbose: int, log_format: str) -> None:
     """Write track streams from zenoh to files (tracks.csv contract, Parquet)."""
@@ -55,7 +60,8 @@ def command(out_dir: Path, camera: str, site_filter: str | None, formats: tuple[
         cfg = SinkConfig(camera=camera, site_filter=site_filter, out_dir=out_dir,
                          formats=tuple(formats) or ("csv",), valid_only=valid_only,
                          lifecycle=not no_lifecycle, rotate_rows=rotate_rows, rotate_s=rotate_s,
-                         flush_s=flush_s, summary_s=summary_s, exit_on_eos=exit_on_eos)
+                         flush_s=flush_s, summary_s=summary_s, stall_s=stall_s,
+                         exit_on_eos=exit_on_eos)
     except (AemotError, ValueError) as e:
         raise click.UsageError(str(e)) from e
     cli_exit(run_service(main, cfg, transport, "sink", instance_id, site, "", summary_json))

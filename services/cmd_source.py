@@ -42,6 +42,11 @@ from services.common.transport import transport_options
               help="Give up (exit 3) if no consumer appears within this many seconds.")
 @click.option("--drain-timeout", default=30.0, show_default=True, type=click.FloatRange(0),
               help="Seconds to wait for the end of stream to be acknowledged.")
+@click.option("--resume/--no-resume", default=True, show_default=True,
+              help="After a crash and restart under the same --id, continue the stream where "
+                   "the tracker is (file: skip what it processed) instead of a new stream.")
+@click.option("--replay-batches", default=128, show_default=True, type=click.IntRange(0),
+              help="Recent batches kept to re-send to a tracker restarted under its old id.")
 @click.option("--width", type=click.IntRange(1, 65535), default=None,
               help="Sensor width if the file does not say.")
 @click.option("--height", type=click.IntRange(1, 65535), default=None,
@@ -51,7 +56,8 @@ from services.common.transport import transport_options
 @transport_options("source")
 def command(input_file: Path | None, live: str | None, camera: str, speed: str, loop: int,
             batch_events: int, batch_us: int, window: int, wait_consumers: int,
-            wait_timeout: float | None, drain_timeout: float, width: int | None,
+            wait_timeout: float | None, drain_timeout: float, resume: bool,
+            replay_batches: int, width: int | None,
             height: int | None, summary_json: Path | None, transport: Any, site: str,
             instance_id: str, verbose: int, log_format: str) -> None:
     """Publish an event file (or a live camera) as event batches over zenoh."""
@@ -63,7 +69,8 @@ def command(input_file: Path | None, live: str | None, camera: str, speed: str, 
             input=input_file, live=live, camera=camera, speed=parse_speed(speed), loop=loop,
             batch_events=batch_events, batch_us=batch_us, window=window or None,
             wait_consumers=wait_consumers, wait_timeout_s=wait_timeout,
-            drain_timeout_s=drain_timeout, width=width, height=height,
+            drain_timeout_s=drain_timeout, width=width, height=height, resume=resume,
+            replay_batches=replay_batches,
         )
     except (AemotError, ValueError) as e:
         raise click.UsageError(str(e)) from e

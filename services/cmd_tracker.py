@@ -64,6 +64,9 @@ from services.common.transport import transport_options
 @click.option("--drain-timeout", default=30.0, show_default=True, type=click.FloatRange(0),
               help="At end of stream: longest wait for verdicts and sink acknowledgements.")
 @click.option("--exit-on-eos", is_flag=True, help="Exit when the input stream ends.")
+@click.option("--source-grace-s", default=10.0, show_default=True, type=click.FloatRange(0),
+              help="A source that vanished mid-stream may come back (same --id) and continue "
+                   "within this long; then its stream ends (reason=error).")
 @click.option("--width", type=click.IntRange(1, 65535), default=None,
               help="Sensor width if the stream does not say.")
 @click.option("--height", type=click.IntRange(1, 65535), default=None,
@@ -80,7 +83,8 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
             request_timeout: float, max_in_flight: int, publish_period_ms: float,
             tracks_window: int | None,
             wait_workers: int, wait_subscribers: int, wait_timeout: float,
-            drain_timeout: float, exit_on_eos: bool, width: int | None, height: int | None,
+            drain_timeout: float, exit_on_eos: bool, source_grace_s: float,
+            width: int | None, height: int | None,
             tracker_impl: str, summary_json: Path | None, transport: Any, site: str,
             instance_id: str, verbose: int, log_format: str) -> None:
     """Track one camera's event stream from zenoh; publish track updates and lifecycle events."""
@@ -99,7 +103,8 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
             publish_period_ms=publish_period_ms, tracks_window=tracks_window,
             wait_workers=wait_workers,
             wait_subscribers=wait_subscribers, wait_timeout_s=wait_timeout,
-            drain_timeout_s=drain_timeout, exit_on_eos=exit_on_eos)
+            drain_timeout_s=drain_timeout, exit_on_eos=exit_on_eos,
+            source_grace_s=source_grace_s)
     except (AemotError, ValueError) as e:
         raise click.UsageError(str(e)) from e
     cli_exit(run_service(main, cfg, transport, "tracker", instance_id, site, camera,

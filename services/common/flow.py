@@ -13,7 +13,13 @@ must run "as fast as the consumer takes them" use explicit credits on top of BLO
   queued per consumer, and its receive queue never fills;
 * a consumer leaves the set when its liveliness token disappears (crash, or lease expiry of a
   hung process) or its heartbeat stops for ``stale_s``; a consumer that joins mid-stream starts at
-  the current position (it does not hold the stream back for messages it never saw).
+  the current position (it does not hold the stream back for messages it never saw);
+* with ``replay=True`` (the event source) a consumer that comes back under the id of one that
+  left (a restarted tracker) rejoins at the departed one's last ack when the publisher can still
+  re-send from there (:attr:`CreditGate.replay_from`), and :meth:`CreditGate.take_rewind` tells
+  the publisher to re-send from that seq;
+* a publisher restarted under its old id learns from the consumers' acks where they are
+  (:meth:`CreditGate.resume_point`) and can continue the stream there.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class _Consumer:
     count: int
     done: bool
     last_seen: float
+    ours: bool = False
 
 
 class CreditGate:
@@ -58,9 +65,17 @@ class CreditGate:
     """
 
     def __init__(self, session: Any, site: str, camera: str, stream: str, publisher_id: str,
-                 window: int | None, stale_s: float = 10.0) -> None:
+                 window: int | None, stale_s: float = 10.0, replay: bool = False) -> None:
         import zenoh
 
+        self.replay = replay
+        #: accept acks beyond ``last_sent`` (a restarted publisher deciding whether to resume)
+        self.accept_ahead = False
+        #: oldest seq the publisher can still re-send (None = nothing); set by the publisher
+        self.replay_from: int | None = None
+        self._rewind: int | None = None
+        self._gone: dict[str, int] = {}
+        self.rejoined = 0
         self.window = window
         self.stale_s = stale_s
         self.publisher_id = publisher_id
@@ -87,10 +102,29 @@ class CreditGate:
         now = time.monotonic()
         with self._cond:
             c = self._consumers.get(msg.consumer)
-            ours = msg.publisher == self.publisher_id and msg.seq >= 0
+            # an ack beyond what this run sent is about a previous run of a publisher with our
+            # id (it crashed and restarted): only a resuming publisher uses it
+            ours = (msg.publisher == self.publisher_id and msg.seq >= 0
+                    and (msg.seq <= self.last_sent or self.accept_ahead))
             if c is None:
                 base = msg.seq if ours else self.last_sent
-                c = _Consumer(msg.role, base, msg.count if ours else 0, msg.done and ours, now)
+                gone = self._gone.pop(msg.consumer, None)
+                if (not ours and gone is not None and self.replay and gone < self.last_sent
+                        and self.replay_from is not None and gone + 1 >= self.replay_from):
+                    # a restarted consumer (same id): re-send what its predecessor never acked
+                    base = gone
+                    self._rewind = gone + 1 if self._rewind is None else min(self._rewind,
+                                                                             gone + 1)
+                    self.rejoined += 1
+                    log.warning("%s consumer %s (%s) came back: re-sending from seq %d (%d "
+                                "message(s))", self.stream, msg.consumer, msg.role, gone + 1,
+                                self.last_sent - gone)
+                elif not ours and gone is not None and gone < self.last_sent:
+                    log.warning("%s consumer %s (%s) came back; messages %d..%d it never "
+                                "acknowledged can no longer be re-sent", self.stream,
+                                msg.consumer, msg.role, gone + 1, self.last_sent)
+                c = _Consumer(msg.role, base, msg.count if ours else 0, msg.done and ours, now,
+                              ours)
                 self._consumers[msg.consumer] = c
                 self.joined += 1
                 log.info("%s consumer %s (%s) joined at seq %d", self.stream, msg.consumer,
@@ -101,6 +135,7 @@ class CreditGate:
                     c.seq = max(c.seq, msg.seq)
                     c.count = msg.count
                     c.done = c.done or msg.done
+                    c.ours = True
             self._cond.notify_all()
 
     def _on_alive(self, sample: Any) -> None:
@@ -108,7 +143,9 @@ class CreditGate:
             return
         instance = keys.last_chunk(sample.key_expr)
         with self._cond:
-            if self._consumers.pop(instance, None) is not None:
+            c = self._consumers.pop(instance, None)
+            if c is not None:
+                self._gone[instance] = c.seq
                 self.left += 1
                 log.warning("%s consumer %s is gone (liveliness)", self.stream, instance)
             self._cond.notify_all()
@@ -118,6 +155,7 @@ class CreditGate:
         for cid, c in list(self._consumers.items()):
             if now - c.last_seen > self.stale_s:
                 del self._consumers[cid]
+                self._gone[cid] = c.seq
                 self.left += 1
                 log.warning("%s consumer %s dropped: no ack for %.1f s", self.stream, cid,
                             now - c.last_seen)
@@ -126,6 +164,32 @@ class CreditGate:
         """``{consumer id: acked seq}`` of the live consumers."""
         with self._cond:
             return {k: c.seq for k, c in self._consumers.items()}
+
+    def take_rewind(self) -> int | None:
+        """The seq to re-send from for a consumer that came back (once), or None."""
+        with self._cond:
+            r, self._rewind = self._rewind, None
+            return r
+
+    def resume_point(self) -> tuple[int, int] | None:
+        """``(seq, count)`` of the least advanced consumer still in a stream of this publisher.
+
+        Consumers acknowledge ``(publisher, seq, count)``; after a restart of the publisher
+        under the same id, this is where the previous run's stream can continue (``seq + 1``,
+        ``count`` records in). None when no consumer is in an unfinished stream of ours.
+        """
+        with self._cond:
+            ours = [(c.seq, c.count) for c in self._consumers.values()
+                    if c.seq >= 0 and not c.done and c.ours]
+            return min(ours) if ours else None
+
+    def start_fresh(self) -> None:
+        """Forget acks of a previous run (the publisher starts a new stream, not resuming)."""
+        with self._cond:
+            self.accept_ahead = False
+            for c in self._consumers.values():
+                if c.seq > self.last_sent:
+                    c.seq, c.count, c.done, c.ours = self.last_sent, 0, False, False
 
     def wait_consumers(self, n: int, timeout_s: float | None, stop: threading.Event) -> bool:
         """Block until at least ``n`` consumers announced themselves; False on timeout/stop."""
@@ -153,6 +217,8 @@ class CreditGate:
             while not stop.is_set():
                 now = time.monotonic()
                 self._prune(now)
+                if self._rewind is not None:
+                    break  # a consumer came back: the publisher re-sends first
                 if not self._consumers:
                     if not need_consumer:
                         break
@@ -253,6 +319,10 @@ class Acker:
         self.count = count
         self.done = self.done or done
         self._send()
+
+    def reset(self) -> None:
+        """Start over (a new stream of a publisher with the same id, e.g. after its restart)."""
+        self.publisher, self.seq, self.count, self.done = "", -1, 0, False
 
     def tick(self) -> None:
         """Heartbeat if nothing was sent for ``heartbeat_s``."""

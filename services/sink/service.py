@@ -39,7 +39,7 @@ from schemas.codec import Decoder
 from schemas.messages import EndOfStream, LifecycleUpdate, TrackUpdate
 from services.common.flow import Acker
 from services.common.runtime import CheckFailed, ServiceRuntime
-from services.sink.writers import CsvStreamWriter, ParquetStreamWriter
+from services.sink.writers import CsvStreamWriter, ParquetStreamWriter, recover
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,7 @@ class SinkConfig(BaseModel):
     flush_s: float = Field(1.0, gt=0, description="Parquet row-group flush period.")
     summary_s: float = Field(5.0, gt=0, description="Live summary period (log line).")
     exit_on_eos: int = Field(0, ge=0, description="Exit after this many streams ended (0 = run until stopped).")
+    stall_s: float = Field(5.0, gt=0, description="Report a stream as stalled (status unhealthy) after this long without a message.")
 
 
 @dataclass
@@ -85,6 +86,13 @@ class _Stream:
     window_rows: int = 0
     events_processed: int = 0
     check_failures: list[str] = field(default_factory=list)
+    #: rows of the current run of each publisher (reset when a publisher restarts)
+    run_rows: dict[str, int] = field(default_factory=lambda: {"tracks": 0, "lifecycle": 0})
+    restarts: int = 0
+    #: first seq received of each publisher's run (> 0: joined mid-stream, totals uncheckable)
+    joined_at: dict[str, int] = field(default_factory=dict)
+    late_join: bool = False
+    last_msg: float = field(default_factory=time.monotonic)
 
     @property
     def ended(self) -> bool:
@@ -130,6 +138,11 @@ class Sink:
         if st is None:
             cfg = self.cfg
             directory = cfg.out_dir if self.flat else cfg.out_dir / site / camera
+            rec = recover(directory)  # what a crashed run left: torn tails, footer-less parts
+            for name, v in rec.items():
+                if v:
+                    self.rt.counters[f"recovered_{name}"] = self.rt.counters.get(
+                        f"recovered_{name}", 0) + v
             kinds = ("tracks", "lifecycle") if cfg.lifecycle else ("tracks",)
             writers: dict[str, list[Any]] = {}
             for kind in kinds:
@@ -165,14 +178,31 @@ class Sink:
         if kind not in st.writers:
             return
         src = msg.src  # type: ignore[attr-defined]
-        if st.src.get(kind) != src:
-            if kind in st.src:
+        seq = msg.seq  # type: ignore[attr-defined]
+        st.last_msg = time.monotonic()
+        restarted = st.src.get(kind) == src and seq == 0 and st.next_seq[kind] > 0
+        if st.src.get(kind) != src or restarted:
+            if restarted and kind in st.eos:
+                log.info("%s/%s %s: publisher %s started again", site, camera, kind, src)
+            elif restarted:
+                # the same publisher starts again at seq 0 without an end of stream: it
+                # crashed and was restarted
+                st.restarts += 1
+                self.rt.counters["publisher_restarts"] = \
+                    self.rt.counters.get("publisher_restarts", 0) + 1
+                log.warning("%s/%s %s: publisher %s restarted (seq 0 after %d, no end of "
+                            "stream): its previous run ended unchecked after %d rows; "
+                            "continuing the same files", site, camera, kind, src,
+                            st.next_seq[kind] - 1, st.run_rows[kind])
+            elif kind in st.src:
                 log.warning("%s/%s %s: new publisher %s (was %s); continuing the same files",
                             site, camera, kind, src, st.src[kind])
-                st.eos.pop(kind, None)
+            st.eos.pop(kind, None)
+            st.ackers[kind].reset()
             st.src[kind] = src
-            st.next_seq[kind] = msg.seq  # type: ignore[attr-defined]
-        seq = msg.seq  # type: ignore[attr-defined]
+            st.next_seq[kind] = seq
+            st.run_rows[kind] = 0
+            st.joined_at[kind] = seq
         if seq != st.next_seq[kind]:
             st.gaps += abs(seq - st.next_seq[kind])
             self.decoder.count_external(
@@ -203,14 +233,25 @@ class Sink:
         for w in st.writers[kind]:
             w.write(rows)
         st.rows[kind] += rows.shape[0]
-        st.ackers[kind].ack(src, seq, st.rows[kind])
+        st.run_rows[kind] += rows.shape[0]
+        # every writer has the rows in the OS now (CSV flushed, Parquet journaled): report and
+        # acknowledge them as written
+        self.rt.counters[f"written_{kind}"] = self.rt.counters.get(f"written_{kind}", 0) + \
+            rows.shape[0]
+        st.ackers[kind].ack(src, seq, st.run_rows[kind])
 
     def _end(self, st: _Stream, kind: str, msg: EndOfStream) -> None:
         for w in st.writers[kind]:
             w.flush()
         st.eos[kind] = msg
-        got = st.rows[kind]
-        if msg.count != got or st.gaps:
+        got = st.run_rows[kind]
+        if st.joined_at.get(kind, 0) > 0 and not st.gaps:
+            # this sink (re)started mid-stream: what came before is not ours to check
+            st.late_join = True
+            log.info("%s/%s %s ended (%s): %d rows since this sink joined at seq %d (of %d "
+                     "rows in %d messages)", st.site, st.camera, kind, msg.reason, got,
+                     st.joined_at[kind], msg.count, msg.seq)
+        elif msg.count != got or st.gaps:
             text = (f"{st.site}/{st.camera} {kind}: end of stream says {msg.count} rows in "
                     f"{msg.seq} messages, received {got} rows with {st.gaps} missing messages")
             st.check_failures.append(text)
@@ -233,7 +274,18 @@ class Sink:
                 f"valid {st.live_valid} cand {st.live_candidates}, valid ids {len(st.ids_valid)}, "
                 f"lifecycle c/p/d {lc['create']}/{lc['promote']}/{lc['delete']}, latency p50 "
                 f"{p50:.1f} ms p99 {p99:.1f} ms, events {st.events_processed}, gaps {st.gaps}, "
-                f"rejected {self.decoder.rejected}")
+                f"rejected {self.decoder.rejected}" + (
+                    f", STALLED: no update for {self.idle_s(st):.0f} s"
+                    if self.stalled(st) else ""))
+
+    @staticmethod
+    def idle_s(st: _Stream) -> float:
+        """Seconds since the stream's last message."""
+        return time.monotonic() - st.last_msg
+
+    def stalled(self, st: _Stream) -> bool:
+        """Started, not ended, and silent for ``stall_s`` (tracker or source gone or stuck)."""
+        return bool(st.src) and not st.ended and self.idle_s(st) >= self.cfg.stall_s
 
     def tick(self) -> None:
         """Heartbeat the ackers and flush Parquet buffers that are due."""
@@ -259,8 +311,9 @@ class Sink:
                 "directory": str(st.directory),
                 "samples": st.rows["tracks"], "lifecycle": st.rows.get("lifecycle", 0),
                 "valid_track_ids": len(st.ids_valid), "events_processed": st.events_processed,
-                "gaps": st.gaps, "ended": st.ended,
-                "complete": st.ended and not st.check_failures,
+                "gaps": st.gaps, "ended": st.ended, "publisher_restarts": st.restarts,
+                "complete": st.ended and not st.check_failures and not st.late_join,
+                "joined_at_seq": dict(st.joined_at),
                 "lifecycle_counts": dict(st.lifecycle_kinds),
                 "latency_ms_p50": round(p50, 3), "latency_ms_p99": round(p99, 3),
                 "latency_samples": len(st.latency_ms),
@@ -316,8 +369,12 @@ def main(cfg: SinkConfig, session: Any, stop: threading.Event, rt: ServiceRuntim
             if inbox.empty():
                 sink.tick()
                 gaps = sum(st.gaps for st in sink.streams.values())
-                rt.healthy = gaps == 0
-                rt.detail = f"{gaps} track messages missing" if gaps else ""
+                stalled = [f"{st.site}/{st.camera} stalled: no update for "
+                           f"{sink.idle_s(st):.0f} s" for st in sink.streams.values()
+                           if sink.stalled(st)]
+                rt.healthy = gaps == 0 and not stalled
+                rt.detail = "; ".join(([f"{gaps} track messages missing"] if gaps else [])
+                                      + stalled)
             if cfg.exit_on_eos and sink.ended >= cfg.exit_on_eos and inbox.empty():
                 log.info("%d stream(s) ended: exiting", sink.ended)
                 break

@@ -8,15 +8,33 @@
   flush (``flush_s``, or 65536 buffered rows), a new file per rotation. ``status`` is stored as a
   string (``valid``/``candidate``) like in the CSV; lifecycle files carry ``event`` and ``reason``
   as strings plus the numeric ``kind``/``reason_code``. Each file is closed (footer written) on
-  rotation and at exit. A crash (SIGKILL) loses the rows buffered since the last flush and
-  leaves the current part without its footer (unreadable); closed parts are complete, so use
-  rotation for long runs.
+  rotation and at exit.
+
+Crash safety (``kill -9`` of the sink; tested in ``tests/system/test_faults.py``): every row a
+writer accepted is in the OS before :meth:`write` returns (what the sink acknowledges and
+reports as ``written``):
+
+* CSV is append-only and flushed after every write; a crash can leave at most one torn last
+  line, which :func:`recover` trims.
+* Parquet keeps the rows of its open part in a write-ahead journal ``<part>.parquet.wal`` (raw
+  rows, framed with length and CRC32, appended and flushed on every write, deleted when the part
+  is closed). A crash leaves the part without its footer; :func:`recover` rebuilds the part from
+  the journal's complete frames (a torn last frame is dropped) and deletes the journal.
+
+A sink runs :func:`recover` on its output directory before opening it, then continues after what
+is there: the unrotated ``tracks.csv`` / ``lifecycle.csv`` are appended to (no second header),
+numbered parts continue at the next free number. Durability is against process crashes (the
+rows are in the page cache); against power loss it is whatever the OS has written back.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import re
+import struct
 import time
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +64,7 @@ class _Rotating:
         self.rotate_rows = rotate_rows
         self.rotate_s = rotate_s
         self.part = 0
+        self.first_part = 0
         self.part_rows = 0
         self.part_started = time.monotonic()
         self.rows = 0
@@ -66,6 +85,33 @@ class _Rotating:
         self.part += 1
         self.part_rows = 0
         self.part_started = time.monotonic()
+
+    def skip_existing(self, directory: Path, kind: str, suffix: str) -> None:
+        """Start numbering after the parts a previous run left (a restarted sink appends)."""
+        taken = [int(m.group(1)) for p in directory.glob(f"{kind}-*{suffix}")
+                 if (m := re.fullmatch(rf"{kind}-(\d+){re.escape(suffix)}", p.name))]
+        if taken:
+            self.part = self.first_part = max(taken) + 1
+
+
+class _SkipFirstWrite:
+    """File wrapper that drops the first write: the header of a file we append to."""
+
+    def __init__(self, fh: Any) -> None:
+        self._fh = fh
+        self._skip = True
+
+    def write(self, text: str) -> int:
+        if self._skip:
+            self._skip = False
+            return len(text)
+        return self._fh.write(text)
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
 
 
 class CsvStreamWriter(_Rotating):
@@ -91,6 +137,9 @@ class CsvStreamWriter(_Rotating):
         self.kind = kind
         self.valid_only = valid_only
         self._w: Any = None
+        self._fh: Any = None
+        if self.rotating:
+            self.skip_existing(self.directory, kind, ".csv")
         self._open()
 
     def _path(self) -> Path:
@@ -100,14 +149,27 @@ class CsvStreamWriter(_Rotating):
 
     def _open(self) -> None:
         path = self._path()
-        self._w = (TrackCsvWriter(path, valid_only=self.valid_only) if self.kind == "tracks"
-                   else LifecycleCsvWriter(path))
+        target: Any = path
+        self._fh = None
+        if path.exists() and path.stat().st_size > 0:
+            # a previous run's file (recovered before): append, keep its header
+            self._fh = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115
+            target = _SkipFirstWrite(self._fh)
+            log.info("appending to %s (left by a previous run)", path)
+        self._w = (TrackCsvWriter(target, valid_only=self.valid_only) if self.kind == "tracks"
+                   else LifecycleCsvWriter(target))
         self.files.append(path)
+
+    def _close_part(self) -> None:
+        self._w.close()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
     def write(self, rows: np.ndarray) -> None:
         """Append rows (SAMPLE_DTYPE or LIFECYCLE_DTYPE), rotating first when due."""
         if self.due():
-            self._w.close()
+            self._close_part()
             self.next_part()
             self._open()
         before = self._w.rows
@@ -122,7 +184,7 @@ class CsvStreamWriter(_Rotating):
     def close(self) -> None:
         """Flush and close the current part."""
         if self._w is not None:
-            self._w.close()
+            self._close_part()
             self._w = None
 
 
@@ -159,6 +221,8 @@ class ParquetStreamWriter(_Rotating):
         self._buffered = 0
         self._last_flush = time.monotonic()
         self._writer: Any = None
+        self._wal: Journal | None = None
+        self.skip_existing(self.directory, kind, ".parquet")
         dtype = SAMPLE_DTYPE if kind == "tracks" else LIFECYCLE_DTYPE
         fields = []
         for name in dtype.names or ():
@@ -193,13 +257,28 @@ class ParquetStreamWriter(_Rotating):
                 cols[name] = pa.array(np.ascontiguousarray(rows[name]))
         return pa.table(cols, schema=self.schema)
 
+    def _part_path(self) -> Path:
+        return self.directory / f"{self.kind}-{self.part:05d}.parquet"
+
     def write(self, rows: np.ndarray) -> None:
-        """Buffer rows; write a row group when ``flush_s`` passed or 65536 rows wait."""
+        """Journal and buffer rows; write a row group when ``flush_s`` passed or 65536 wait.
+
+        Rotates first when due (the rows of one journal always end in its part).
+        """
         if self.kind == "tracks" and self.valid_only:
             rows = rows[rows["status"] == TrackStatus.VALID]
         if rows.shape[0]:
-            self._buf.append(np.array(rows))
+            if self.due():
+                self._close_part()
+                self.next_part()
+            if self._wal is None:
+                self._wal = Journal(_wal_path(self._part_path()), create=True)
+            rows = np.ascontiguousarray(rows)
+            self._wal.append(rows.tobytes())
+            self._buf.append(rows)
             self._buffered += rows.shape[0]
+            self.part_rows += rows.shape[0]
+            self.rows += rows.shape[0]
         self.maybe_flush()
 
     def maybe_flush(self) -> None:
@@ -208,30 +287,142 @@ class ParquetStreamWriter(_Rotating):
             self.flush()
 
     def flush(self) -> None:
-        """Write the buffered rows as one row group (rotating first when due)."""
+        """Write the buffered rows as one row group of the current part."""
         self._last_flush = time.monotonic()
         if not self._buffered:
             return
         import pyarrow.parquet as pq
 
-        if self._writer is not None and self.due():
-            self._writer.close()
-            self._writer = None
-            self.next_part()
         if self._writer is None:
-            path = self.directory / f"{self.kind}-{self.part:05d}.parquet"
+            path = self._part_path()
             self._writer = pq.ParquetWriter(path, self.schema)
             self.files.append(path)
-        rows = np.concatenate(self._buf)
+        rows = np.concatenate(self._buf) if len(self._buf) > 1 else self._buf[0]
         self._writer.write_table(self._table(rows))
-        self.part_rows += rows.shape[0]
-        self.rows += rows.shape[0]
         self._buf.clear()
         self._buffered = 0
 
-    def close(self) -> None:
-        """Flush and close the current file (writes the Parquet footer)."""
+    def _close_part(self) -> None:
+        """Flush, write the footer, drop the journal (the part is complete)."""
         self.flush()
         if self._writer is not None:
             self._writer.close()
             self._writer = None
+        if self._wal is not None:
+            self._wal.close()
+            self._wal.path.unlink(missing_ok=True)
+            self._wal = None
+
+    def close(self) -> None:
+        """Flush and close the current file (writes the Parquet footer)."""
+        self._close_part()
+
+
+# --------------------------------------------------------------------------- crash recovery
+_FRAME = struct.Struct("<4sII")  # magic, payload bytes, crc32 of the payload
+_MAGIC = b"AWL1"
+
+
+def _wal_path(part: Path) -> Path:
+    return part.with_name(part.name + ".wal")
+
+
+class Journal:
+    """Append-only journal of framed byte records that survives a torn tail.
+
+    Each record is ``b"AWL1"``, its length and its CRC32 (little-endian u32 each), then the
+    bytes; :meth:`append` writes and flushes one record (one ``write`` call). :func:`read_journal`
+    returns the complete records and ignores a torn or corrupt tail.
+    """
+
+    def __init__(self, path: Path, create: bool = False) -> None:
+        self.path = Path(path)
+        self._fh = open(self.path, "wb" if create else "ab")  # noqa: SIM115 - closed in close()
+
+    def append(self, data: bytes) -> None:
+        self._fh.write(_FRAME.pack(_MAGIC, len(data), zlib.crc32(data)) + data)
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def read_journal(path: Path) -> tuple[list[bytes], int]:
+    """``(complete records, bytes of torn tail ignored)`` of a :class:`Journal` file."""
+    data = Path(path).read_bytes()
+    out: list[bytes] = []
+    pos = 0
+    while pos + _FRAME.size <= len(data):
+        magic, n, crc = _FRAME.unpack_from(data, pos)
+        end = pos + _FRAME.size + n
+        if magic != _MAGIC or end > len(data):
+            break
+        payload = data[pos + _FRAME.size:end]
+        if zlib.crc32(payload) != crc:
+            break
+        out.append(payload)
+        pos = end
+    return out, len(data) - pos
+
+
+def trim_torn_csv(path: Path) -> int:
+    """Cut an incomplete last line (no newline: the write was torn by a crash); bytes cut."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size == 0:
+        return 0
+    with open(path, "rb+") as fh:
+        fh.seek(size - 1)
+        if fh.read(1) == b"\n":
+            return 0
+        back = min(size, 1 << 20)
+        fh.seek(size - back)
+        tail = fh.read(back)
+        cut = tail.rfind(b"\n")
+        keep = size - back + cut + 1 if cut >= 0 else 0
+        fh.truncate(keep)
+        return size - keep
+
+
+def recover(directory: Path) -> dict[str, int]:
+    """Repair what a crashed sink left in ``directory`` (idempotent; nothing to do is cheap).
+
+    * ``*.csv``: an incomplete last line is cut (:func:`trim_torn_csv`);
+    * ``<part>.parquet.wal``: the part is rebuilt from the journal's complete records (the
+      footer-less part a crash leaves is unreadable) and the journal is deleted.
+
+    Returns counters: ``csv_trimmed`` (files), ``parquet_rebuilt`` (parts), ``rows_recovered``
+    (Parquet rows), ``torn_bytes`` (bytes dropped).
+    """
+    import pyarrow.parquet as pq
+
+    directory = Path(directory)
+    out = {"csv_trimmed": 0, "parquet_rebuilt": 0, "rows_recovered": 0, "torn_bytes": 0}
+    if not directory.is_dir():
+        return out
+    for p in sorted(directory.glob("*.csv")):
+        cut = trim_torn_csv(p)
+        if cut:
+            out["csv_trimmed"] += 1
+            out["torn_bytes"] += cut
+            log.warning("%s: cut a torn last line (%d bytes) left by a crash", p, cut)
+    for wal in sorted(directory.glob("*.parquet.wal")):
+        part = wal.with_name(wal.name[: -len(".wal")])
+        kind = part.name.split("-", 1)[0]
+        if kind not in ("tracks", "lifecycle"):
+            continue
+        records, torn = read_journal(wal)
+        dtype = SAMPLE_DTYPE if kind == "tracks" else LIFECYCLE_DTYPE
+        rows = (np.concatenate([np.frombuffer(r, dtype) for r in records]) if records
+                else np.zeros(0, dtype))
+        w = ParquetStreamWriter(directory, kind)  # for its schema and conversion only
+        tmp = part.with_name(part.name + ".tmp")
+        pq.write_table(w._table(rows), tmp)
+        os.replace(tmp, part)
+        wal.unlink()
+        out["parquet_rebuilt"] += 1
+        out["rows_recovered"] += int(rows.shape[0])
+        out["torn_bytes"] += torn
+        log.warning("%s: rebuilt from its journal after a crash (%d rows, %d torn bytes "
+                    "dropped)", part, rows.shape[0], torn)
+    return out

@@ -20,6 +20,19 @@ paced: a chunk is published when the driver yields it.
 Looping (``loop=N``, 0 = forever) replays the file again with timestamps shifted by
 ``k * (t_last - t_first + 1 µs)`` for pass ``k``, so the stream stays time-ordered.
 
+Faults (``services/README.md``, *Faults and restarts*):
+
+* **the source restarts** under the same ``--id`` (systemd ``Restart=``): the tracker keeps the
+  stream open for its ``--source-grace-s`` and keeps acknowledging ``(seq, events)`` it
+  processed; the new source reads that (:meth:`CreditGate.resume_point`) and continues the
+  stream at ``seq + 1``, skipping the events already processed in a file replay (a live camera
+  just continues; what it produced while down is not in the stream). ``resume=False`` starts a
+  new stream instead.
+* **the tracker restarts** under the same id: the source keeps the last ``replay_batches``
+  published batches and re-sends those its predecessor never acknowledged, so the new tracker
+  (a fresh stream state, joined at that seq) sees every event nobody processed; if they are no
+  longer buffered, the new tracker reports the gap.
+
 At the end (or on SIGINT/SIGTERM) the source publishes an :class:`~schemas.messages.EndOfStream`
 with the totals on the same key and waits up to ``drain_timeout_s`` until every live consumer
 acknowledged it.
@@ -30,6 +43,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -68,6 +82,8 @@ class SourceConfig(BaseModel):
     height: int | None = Field(None, ge=1, le=65535)
     chunk_events: int = Field(1_000_000, ge=1, description="Read chunk size.")
     lag_warn_ms: float = Field(100.0, gt=0, description="Log when the replay falls this far behind schedule.")
+    resume: bool = Field(True, description="After a restart under the same id, continue the stream where the consumers are.")
+    replay_batches: int = Field(128, ge=0, description="Recent batches kept to re-send to a restarted consumer (> window).")
 
     @model_validator(mode="after")
     def _one_input(self) -> SourceConfig:
@@ -202,13 +218,15 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
         priority=zenoh.Priority.DATA,
     )
     rt.defer(pub.undeclare)
-    gate = CreditGate(session, rt.site, cfg.camera, "events", rt.instance_id, cfg.window)
+    gate = CreditGate(session, rt.site, cfg.camera, "events", rt.instance_id, cfg.window,
+                      replay=cfg.replay_batches > 0)
+    gate.accept_ahead = cfg.resume  # consumers may still be in a stream of a previous run
     rt.defer(gate.close)
     rt.decoders.append(gate.decoder)
     rt.announce()
     c = rt.counters
     c.update(events=0, batches=0, late_batches=0, lag_max_ms=0.0, credit_wait_s=0.0, passes=0,
-             consumers=0)
+             consumers=0, replayed_batches=0, resumed_at_seq=-1, resumed_at_event=-1)
     log.info("source %s: %s -> %s (%sx%s, speed %s, window %s)", rt.instance_id,
              cfg.input or cfg.live, key, width or "?", height or "?",
              "max" if cfg.speed is None else f"{cfg.speed:g}x", cfg.window)
@@ -228,6 +246,47 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
     batches = _Passes(cfg, stream, cfg.batch_us if paced else None, c)
     seq = 0
     index = 0
+    skip = 0
+    rp = gate.resume_point() if cfg.resume and cfg.wait_consumers else None
+    if rp is None:
+        gate.start_fresh()
+    else:
+        # a previous run of this source (same id) crashed mid-stream: continue it
+        seq, index = rp[0] + 1, rp[1]
+        skip = 0 if stream.live else index
+        c.update(resumed_at_seq=seq, resumed_at_event=index, events=index, batches=seq)
+        gate.sent(rp[0])
+        gate.accept_ahead = False
+        log.warning("resuming the stream of a previous run of %s at seq %d, event %d (%s)",
+                    rt.instance_id, seq, index,
+                    "live: events while down are not in the stream" if stream.live else
+                    f"skipping the {index} events already processed")
+    buffer: deque[tuple[int, bytes]] = deque(maxlen=cfg.replay_batches or 1)
+
+    def put(s_: int, payload: bytes) -> None:
+        pub.put(payload)
+        gate.sent(s_)
+        if cfg.replay_batches:
+            buffer.append((s_, payload))
+            gate.replay_from = buffer[0][0]
+
+    def replay() -> bool:
+        """Re-send the buffered messages a consumer that came back never acknowledged."""
+        r = gate.take_rewind()
+        if r is None:
+            return False
+        deadline = time.monotonic() + 5.0
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.005)
+        n = 0
+        for s_, payload in list(buffer):
+            if s_ >= r:
+                pub.put(payload)
+                n += 1
+        c["replayed_batches"] += n
+        log.info("re-sent %d message(s) from seq %d", n, r)
+        return True
+
     wall0 = 0.0
     due = 0.0
     t_ref: int | None = None
@@ -235,6 +294,11 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
     last_lag_log = 0.0
     try:
         for batch in batches:
+            if skip:
+                if skip >= batch.shape[0]:
+                    skip -= batch.shape[0]
+                    continue
+                batch, skip = batch[skip:], 0
             t1 = int(batch["t"][-1])
             if paced:
                 assert cfg.speed is not None
@@ -244,7 +308,10 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
                 delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
                     break
-            c["credit_wait_s"] += gate.wait_credit(seq, stop, cfg.wait_consumers > 0)
+            while True:  # wait_credit returns early when a consumer came back: re-send first
+                c["credit_wait_s"] += gate.wait_credit(seq, stop, cfg.wait_consumers > 0)
+                if stop.is_set() or not replay():
+                    break
             if stop.is_set():
                 break
             if paced:
@@ -261,9 +328,8 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
             n = int(batch.shape[0])
             if seq == 0:
                 t_start = time.monotonic()  # rate from the first publish (not file opening)
-            pub.put(encode_event_batch(rt.instance_id, seq, index, batch, width, height,
-                                       time.time_ns()))
-            gate.sent(seq)
+            put(seq, encode_event_batch(rt.instance_id, seq, index, batch, width, height,
+                                        time.time_ns()))
             seq += 1
             index += n
             c["events"] = index
@@ -275,9 +341,13 @@ def main(cfg: SourceConfig, session: Any, stop: threading.Event, rt: ServiceRunt
     rt.state = "draining"
     eos = EndOfStream(src=rt.instance_id, stream="events", seq=seq, count=index, reason=reason,
                       stamp_ns=time.time_ns())
-    pub.put(encode(eos))
-    gate.sent(seq)
-    drained = gate.wait_acked(seq, 1.0 if stop.is_set() else cfg.drain_timeout_s)
+    put(seq, encode(eos))
+    drain_deadline = time.monotonic() + (1.0 if stop.is_set() else cfg.drain_timeout_s)
+    while True:  # a consumer that comes back while we drain gets the tail re-sent
+        replay()
+        drained = gate.wait_acked(seq, min(0.1, max(0.0, drain_deadline - time.monotonic())))
+        if drained or time.monotonic() >= drain_deadline:
+            break
     c["consumers"] = len(gate.consumers())
     if not drained:
         log.warning("end of stream not acknowledged by every consumer within the drain timeout: "

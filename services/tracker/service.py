@@ -100,6 +100,7 @@ class TrackerServiceConfig(BaseModel):
     wait_timeout_s: float = Field(30.0, gt=0, description="Longest wait for workers/subscribers.")
     drain_timeout_s: float = Field(30.0, ge=0, description="At end of stream: longest wait for verdicts and sink acks.")
     exit_on_eos: bool = Field(False, description="Exit after the first stream ended.")
+    source_grace_s: float = Field(10.0, ge=0, description="A source that vanished without an end of stream may come back (restart, same id) and continue within this long; then the stream ends (reason=error).")
     inbox: int = Field(1024, ge=8, description="Event messages buffered between zenoh and the core (> the source's credit window).")
     coalesce_messages: int = Field(32, ge=0, description="Waiting event batches merged into one core call.")
 
@@ -128,8 +129,11 @@ def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
 class _Stream:
     """State of the current input stream (one source run)."""
 
-    def __init__(self, src: str, first_seq: int) -> None:
+    def __init__(self, src: str, first_seq: int, first_index: int = 0) -> None:
         self.src = src
+        self.first_seq = first_seq
+        self.first_index = first_index  # global index of the first event seen
+        self.duplicates = 0
         self.next_seq = first_seq
         self.events = 0
         self.batches = 0
@@ -196,6 +200,7 @@ class TrackerService:
         rt.defer(self.sub.undeclare)
         # a source that dies without an end of stream: its liveliness token goes away
         self.sources_gone: dict[str, float] = {}
+        self.sources_back: list[str] = []
         self._src_alive = session.liveliness().declare_subscriber(
             keys.alive_key(site, "source", "*"), self._on_source_alive)
         rt.defer(self._src_alive.undeclare)
@@ -219,11 +224,15 @@ class TrackerService:
             defaultdict(list)
         self._closed_upto = -1          # sync: windows <= this are applied (late ones asap)
         self._degraded = False
+        self.id_offset = 0              # added to track ids on output (streams after the first)
+        self.max_id_out = 0             # highest track id published by this process
+        self._stall_logged = False
         self.counters = rt.counters
         self.counters.update(events=0, batches=0, gaps=0, rejected_batches=0, samples=0,
                              lifecycle=0, verdicts_applied=0, verdicts_late=0,
                              verdicts_failed=0, boundary_wait_s=0.0, streams=0,
-                             events_missing=0)
+                             events_missing=0, duplicate_batches=0, sources_back=0,
+                             joined_at_seq=0, joined_at_event=0, id_offset=0)
 
     # --------------------------------------------------------------- zenoh callback
     def _on_sample(self, sample: Any) -> None:
@@ -238,23 +247,45 @@ class TrackerService:
         src = keys.last_chunk(sample.key_expr)
         if sample.kind == zenoh.SampleKind.DELETE:
             self.sources_gone[src] = time.monotonic()
-        else:
-            self.sources_gone.pop(src, None)
+        elif self.sources_gone.pop(src, None) is not None:
+            self.sources_back.append(src)
 
-    def check_source_gone(self, grace_s: float = 0.5) -> None:
-        """End the current stream if its source vanished without an end of stream.
+    def check_source_gone(self) -> None:
+        """Report a source that vanished without an end of stream; end its stream after grace.
 
-        Called when the inbox is empty; ``grace_s`` lets data still in flight on the other
-        callback thread arrive first (messages of one link are ordered, callbacks are not).
+        Called when the inbox is empty. While the source is gone (up to ``source_grace_s``) the
+        stream stays open, the tracker keeps its state and keeps acknowledging where it is, and
+        the status says the stream is stalled; a source restarted under the same id continues
+        the stream there (see the source's ``resume``). After the grace (at least 0.5 s, so
+        data still in flight on another callback thread arrives first) the stream ends with
+        ``reason=error`` so sinks still close complete files.
         """
+        while self.sources_back:
+            src = self.sources_back.pop()
+            st = self.stream
+            if st is not None and st.ended is None and st.src == src:
+                self.counters["sources_back"] += 1
+                self._stall_logged = False
+                log.warning("source %s is back: its stream continues after seq %d (%d events)",
+                            src, st.next_seq - 1, st.first_index + st.events)
         st = self.stream
         if st is None or st.ended is not None:
             return
         gone = self.sources_gone.get(st.src)
-        if gone is not None and time.monotonic() - gone >= grace_s:
-            log.warning("source %s disappeared without an end of stream (crashed?): ending the "
-                        "stream after %d events", st.src, st.events)
+        if gone is None:
+            return
+        down = time.monotonic() - gone
+        if not self._stall_logged:
+            self._stall_logged = True
             self.counters["sources_lost"] = self.counters.get("sources_lost", 0) + 1
+            log.warning("source %s disappeared without an end of stream (crashed?) after seq "
+                        "%d (%d events): stream stalled, waiting %.1f s for it to come back",
+                        st.src, st.next_seq - 1, st.first_index + st.events,
+                        self.cfg.source_grace_s)
+        if down >= max(0.5, self.cfg.source_grace_s):
+            log.warning("source %s did not come back within %.1f s: ending the stream after "
+                        "%d events", st.src, self.cfg.source_grace_s, st.events)
+            self._stall_logged = False
             self.finish_stream(None, reason="error")
 
     # --------------------------------------------------------------- waiting helpers
@@ -312,12 +343,22 @@ class TrackerService:
                         len(self.dispatcher.workers) if self.dispatcher else 0, cfg.wait_workers)
 
     # --------------------------------------------------------------- outputs
+    def _out_ids(self, rows: np.ndarray) -> np.ndarray:
+        """Rows with the stream's track-id offset applied (internal ids stay the core's)."""
+        if self.id_offset:
+            rows = rows.copy()
+            rows["track_id"] += self.id_offset
+        m = int(rows["track_id"].max())
+        if m > self.max_id_out:
+            self.max_id_out = m
+        return rows
+
     def _emit(self, upd: Any) -> None:
         if upd.samples.shape[0]:
-            self._samples.append(upd.samples)
+            self._samples.append(self._out_ids(upd.samples))
             self._n_buffered += upd.samples.shape[0]
         if upd.lifecycle.shape[0]:
-            self._publish_lifecycle(upd.lifecycle)
+            self._publish_lifecycle(self._out_ids(upd.lifecycle))
         if upd.requests.shape[0] and self.dispatcher is not None:
             n = upd.requests.shape[0]
             order = np.arange(self._order, self._order + n, dtype=np.int64)
@@ -506,21 +547,37 @@ class TrackerService:
             if msg is None:
                 continue
             st = self.stream
-            if st is None or msg.src != st.src or (st.ended is not None):
+            restarted = st is not None and msg.src == st.src and msg.seq == 0 and \
+                st.next_seq > 0 and st.ended is None
+            if st is None or msg.src != st.src or (st.ended is not None) or restarted:
                 self._flush(group)
                 if st is not None and st.ended is None:
-                    log.warning("stream from %s replaced by %s before its end", st.src, msg.src)
+                    log.warning("stream from %s replaced by %s before its end%s", st.src,
+                                msg.src, " (it restarted a new stream)" if restarted else "")
                     self.finish_stream(None)
                 if isinstance(msg, EndOfStream) and (st is None or msg.src != st.src):
-                    self.stream = st = _Stream(msg.src, msg.seq)
+                    self.stream = st = _Stream(msg.src, msg.seq, msg.count)
                 elif isinstance(msg, EndOfStream):
                     continue  # duplicate end of an ended stream
                 else:
-                    self.stream = st = _Stream(msg.src, msg.seq)
+                    self.acker.reset()  # acks of an earlier stream of the same source id
+                    self.stream = st = _Stream(msg.src, msg.seq, msg.first_index)
+                    # track ids of later streams (a restart of this tracker joins mid-stream)
+                    # start above every id published before: ids never collide in a sink
+                    self.id_offset = max(self.max_id_out, msg.first_index if msg.seq else 0)
+                    self.counters["id_offset"] = self.id_offset
                     if msg.seq != 0:
-                        log.warning("joined stream %s at seq %d (events before it were not "
-                                    "seen)", msg.src, msg.seq)
+                        self.counters["joined_at_seq"] = msg.seq
+                        self.counters["joined_at_event"] = msg.first_index
+                        log.warning("joined stream %s at seq %d, event %d (a restart? events "
+                                    "before it were not seen here); track ids start above %d",
+                                    msg.src, msg.seq, msg.first_index, self.id_offset)
                     self._new_tracker(msg)
+            if msg.seq < st.next_seq:
+                # re-sent after a restart (the source replays what was not acknowledged)
+                st.duplicates += 1
+                self.counters["duplicate_batches"] += 1
+                continue
             if msg.seq != st.next_seq:
                 st.gaps += abs(msg.seq - st.next_seq)
                 self.counters["gaps"] += abs(msg.seq - st.next_seq)
@@ -596,12 +653,12 @@ class TrackerService:
         if st is not None:
             st.ended = eos or EndOfStream(src=st.src, stream="events", seq=st.next_seq,
                                           count=st.events, reason="shutdown")
-            if eos is not None and (eos.count != st.events or st.gaps):
-                missing = eos.count - st.events
+            if eos is not None and (eos.count != st.first_index + st.events or st.gaps):
+                missing = eos.count - st.first_index - st.events
                 self.counters["events_missing"] += max(missing, 0)
                 log.error("stream %s ended: source sent %d events in %d messages, received %d "
-                          "with %d missing messages", st.src, eos.count, eos.seq, st.events,
-                          st.gaps)
+                          "(from event %d) with %d missing messages", st.src, eos.count,
+                          eos.seq, st.events, st.first_index, st.gaps)
             elif eos is not None:
                 log.info("stream %s ended (%s): %d events in %d batches, all received", st.src,
                          eos.reason, st.events, st.batches)
@@ -660,6 +717,11 @@ class TrackerService:
     def update_health(self) -> None:
         """Set the status queryable's ``healthy``/``detail`` from the current state."""
         problems = []
+        st = self.stream
+        if st is not None and st.ended is None and st.src in self.sources_gone:
+            problems.append(f"stream stalled: source {st.src} gone for "
+                            f"{time.monotonic() - self.sources_gone[st.src]:.0f} s after seq "
+                            f"{st.next_seq - 1} (waiting {self.cfg.source_grace_s:g} s for it)")
         if self._degraded:
             problems.append("no classifier worker alive: verdicts are queued")
         if self.counters.get("gaps") or self.counters.get("events_missing"):

@@ -34,10 +34,16 @@ class Cluster:
         self._logs: dict[str, Any] = {}
 
     def start(self, name: str, role: str, *args: str, hub: bool = False,
-              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
-        """Start ``services.cmd_<role>`` as instance ``name``."""
+              env: dict[str, str] | None = None, instance: str | None = None
+              ) -> subprocess.Popen[bytes]:
+        """Start ``services.cmd_<role>`` as instance ``name``.
+
+        ``instance`` gives the zenoh instance id when it differs from ``name`` (the key of the
+        process, its log and summary files): a restart under the same id, e.g.
+        ``start("trk2", "tracker", ..., instance="trk")``.
+        """
         cmd = [sys.executable, "-m", f"services.cmd_{role}", *args, "--site", self.site,
-               "--id", name, "--summary-json", str(self.dir / f"{name}.json")]
+               "--id", instance or name, "--summary-json", str(self.dir / f"{name}.json")]
         client = "--mode" in args and args[args.index("--mode") + 1] == "client"
         if hub:
             cmd += ["--listen", self.hub]
@@ -86,6 +92,20 @@ class Cluster:
         p = self.procs[name]
         if p.poll() is None:
             p.send_signal(sig)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one process and reap it."""
+        p = self.procs[name]
+        p.kill()
+        p.wait(10)
+
+    def status(self, role: str = "*", instance: str = "*") -> list[dict[str, Any]]:
+        """``aemot status --json`` replies (a separate process on the hub)."""
+        r = subprocess.run([sys.executable, "-m", "services.cmd_status", "--site", self.site,
+                            "--role", role, "--target", instance, "--connect", self.hub,
+                            "--listen", "tcp/127.0.0.1:0", "--json"], check=False, cwd=REPO,
+                           capture_output=True, text=True, timeout=30)
+        return [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
 
     def summary(self, name: str) -> dict[str, Any]:
         """The process's ``--summary-json`` content."""

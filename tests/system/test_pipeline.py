@@ -406,7 +406,8 @@ def test_a_crashed_source_ends_the_stream(tmp_path: Path) -> None:
     c = Cluster(tmp_path / "run")
     try:
         c.start("trk", "tracker", "--tracker-impl", FAKE_CORE, "--no-classifier",
-                "--exit-on-eos", "--wait-subscribers", "1", hub=True)
+                "--exit-on-eos", "--wait-subscribers", "1", "--source-grace-s", "0.5",
+                hub=True)
         c.start("snk", "sink", "--out-dir", str(c.dir / "out"), "--exit-on-eos", "1")
         c.start("src", "source", str(tmp_path / "ev.npy"), "--speed", "realtime")
         c.wait_log("trk", "new stream", 20)
@@ -415,6 +416,7 @@ def test_a_crashed_source_ends_the_stream(tmp_path: Path) -> None:
         assert c.wait_exit("trk", 10) == 0, c.log("trk")
         assert c.wait_exit("snk", 10) == 0, c.log("snk")
         assert "disappeared without an end of stream" in c.log("trk")
+        assert "did not come back" in c.log("trk")
         t = c.summary("trk")["summary"]
         assert t["sources_lost"] == 1 and 0 < t["events"] < 200_000
         assert c.summary("snk")["summary"]["samples"] == t["samples"]
