@@ -8,7 +8,10 @@ their own free loopback ports, so gossip meshes them directly (events and patche
 peer, through shared memory).
 
 Order: tracker (waits for the sink and ``workers`` workers), sink, workers, source (waits for
-the tracker). The source replays the file once and ends the stream; the tracker drains
+the tracker). The hub port is picked free and then bound by the tracker, so another process can
+take it in between: ``aemot up`` waits until the tracker's session is open (its log says so)
+before starting the others, and if the tracker could not bind (``Address already in use``) it
+picks another port and starts the tracker again (up to ``HUB_ATTEMPTS`` times). The source replays the file once and ends the stream; the tracker drains
 (``sync``: every verdict window closed; ``asap``: every outstanding verdict applied), publishes
 its end-of-stream markers and waits for the sink to acknowledge them; the sink closes its files.
 Then the workers get SIGINT. Each child logs to ``DIR/logs/<name>.log`` and writes its summary
@@ -40,6 +43,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.common.transport import free_port
 
 log = logging.getLogger(__name__)
+
+#: Ports tried for the tracker's hub endpoint before giving up (port race, see the docstring).
+HUB_ATTEMPTS = 5
 
 
 class UpConfig(BaseModel):
@@ -90,6 +96,7 @@ class Pipeline:
     def __init__(self, cfg: UpConfig) -> None:
         self.cfg = cfg
         self.children: dict[str, _Child] = {}
+        self.port_fn = free_port
         self.port = free_port()
         self.hub = f"tcp/127.0.0.1:{self.port}"
         self.logs = cfg.out_dir / "logs"
@@ -154,7 +161,7 @@ class Pipeline:
             targs += ["--width", str(cfg.width)]
         if cfg.height:
             targs += ["--height", str(cfg.height)]
-        self._spawn("tracker", "tracker", targs)
+        self._start_hub(targs)
         sargs = ["--out-dir", str(cfg.out_dir), "--camera", cfg.camera, "--exit-on-eos", "1"]
         for f in cfg.formats:
             sargs += ["--format", f]
@@ -179,6 +186,34 @@ class Pipeline:
         log.info("pipeline up on %s: tracker, sink, %d worker(s), source <- %s (speed %s, "
                  "verdicts %s)", self.hub, 0 if cfg.no_classifier else cfg.workers, cfg.input,
                  cfg.speed, "rule" if cfg.no_classifier else cfg.verdict_mode)
+
+    def _start_hub(self, targs: list[str], timeout_s: float = 60.0) -> None:
+        """Start the tracker on the hub port; on a lost port race retry on another port."""
+        for attempt in range(1, HUB_ATTEMPTS + 1):
+            self._spawn("tracker", "tracker", targs)
+            ch = self.children["tracker"]
+            path = self.logs / "tracker.log"
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline and not self.stop.is_set():
+                text = path.read_text(encoding="utf-8", errors="replace") if path.exists() \
+                    else ""
+                if "zenoh session open" in text:
+                    return
+                if ch.proc.poll() is not None:
+                    if "Address already in use" in text and attempt < HUB_ATTEMPTS:
+                        break
+                    return  # any other failure: the supervisor reports it
+                time.sleep(0.02)
+            else:
+                return  # slow start or stopping: go on, the supervisor watches it
+            ch.log.close()
+            old = self.port
+            self.port = self.port_fn()
+            self.hub = f"tcp/127.0.0.1:{self.port}"
+            log.warning("hub port %d was taken before the tracker could bind it (attempt %d): "
+                        "retrying on port %d", old, attempt, self.port)
+            (self.logs / "tracker.log").replace(self.logs / f"tracker.attempt{attempt}.log")
+        return
 
     def _poll(self) -> None:
         for ch in self.children.values():

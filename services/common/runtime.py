@@ -265,6 +265,8 @@ def run_service(
     rt: ServiceRuntime | None = None
     try:
         session = (open_session_fn or open_session)(transport)
+        log.info("%s %s: zenoh session open (listen %s)", role, instance_id,
+                 ",".join(transport.endpoints()[1]) or "-")
         rt = ServiceRuntime(session, role, instance_id, site, camera)
         rt.declare()
         summary = main(cfg, session, stop.event, rt) or {}

@@ -184,3 +184,27 @@ def test_tracker_kill9_and_restart_continues_with_new_ids_and_consistent_counts(
         assert after.shape[0] == t["samples"] == (n - joined) // fakes.SAMPLE_EVERY
     finally:
         c.close()
+
+
+@pytest.mark.timeout(60)
+def test_up_retries_when_the_hub_port_is_taken_before_the_tracker_binds(tmp_path: Path) -> None:
+    import socket
+
+    from services.up import Pipeline, UpConfig
+
+    _write_events(tmp_path / "ev.npy", 20_000)
+    out = tmp_path / "out"
+    cfg = UpConfig(input=tmp_path / "ev.npy", out_dir=out, no_classifier=True, speed="max",
+                   tracker_impl=FAKE_CORE, timeout_s=40)
+    with socket.socket() as thief:  # another process grabs the port between pick and bind
+        thief.bind(("127.0.0.1", 0))
+        thief.listen()
+        pipe = Pipeline(cfg)
+        pipe.port = thief.getsockname()[1]
+        pipe.hub = f"tcp/127.0.0.1:{pipe.port}"
+        taken = pipe.port
+        assert pipe.run() == 0
+    assert pipe.port != taken
+    first = (out / "logs" / "tracker.attempt1.log").read_text()
+    assert "Address already in use" in first
+    assert (out / "tracks.csv").read_text().count("\n") == 1 + 20_000 // fakes.SAMPLE_EVERY
