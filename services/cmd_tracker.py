@@ -40,6 +40,10 @@ from services.common.transport import transport_options
               show_default=True,
               help="sync: apply verdicts exactly where offline `aemot track` does (waits at "
                    "window boundaries); asap: apply them when they arrive (live cameras).")
+@click.option("--verdict-max-lag", "verdict_max_lag_events", default=None,
+              type=click.IntRange(1),
+              help="asap: apply every verdict at most this many events after its request "
+                   "(waits for stragglers at multiples of it); default: never wait.")
 @click.option("--verdict-delay", "verdict_delay_events", default=1000, show_default=True,
               type=click.IntRange(0), help="D: verdict window in events (sync mode).")
 @click.option("--verdict-timeout", default=10.0, show_default=True,
@@ -79,7 +83,8 @@ from services.common.transport import transport_options
 def command(camera: str, core_config: Path | None, preset: str, no_classifier: bool,
             threshold: float | None, model_path: Path | None, set_overrides: tuple[str, ...],
             sample_us: int | None,
-            verdict_mode: str, verdict_delay_events: int, verdict_timeout: float,
+            verdict_mode: str, verdict_delay_events: int, verdict_max_lag_events: int | None,
+            verdict_timeout: float,
             request_timeout: float, max_in_flight: int, publish_period_ms: float,
             tracks_window: int | None,
             wait_workers: int, wait_subscribers: int, wait_timeout: float,
@@ -99,6 +104,7 @@ def command(camera: str, core_config: Path | None, preset: str, no_classifier: b
             tracker_impl=tracker_impl,
             width=width, height=height, verdict_mode=verdict_mode,
             verdict_delay_events=verdict_delay_events, verdict_timeout_s=verdict_timeout,
+            verdict_max_lag_events=verdict_max_lag_events,
             request_timeout_s=request_timeout, max_in_flight=max_in_flight,
             publish_period_ms=publish_period_ms, tracks_window=tracks_window,
             wait_workers=wait_workers,

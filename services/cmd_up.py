@@ -30,6 +30,10 @@ from services.common.logs import setup_logging
               show_default=True,
               help="sync = same tracks as offline `aemot track` (default); asap = live-camera "
                    "behaviour.")
+@click.option("--verdict-max-lag", "verdict_max_lag_events", default=None,
+              type=click.IntRange(1),
+              help="asap: apply every verdict at most this many events after its request "
+                   "(waits for stragglers at multiples of it); default: never wait.")
 @click.option("--verdict-delay", "verdict_delay_events", default=1000, show_default=True,
               type=click.IntRange(0), help="D, the verdict window in events (sync).")
 @click.option("--tracker-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -65,6 +69,7 @@ from services.common.logs import setup_logging
 @click.pass_context
 def command(ctx: click.Context, input_file: Path, out_dir: Path, workers: int, speed: str,
             no_classifier: bool, verdict_mode: str, verdict_delay_events: int,
+            verdict_max_lag_events: int | None,
             tracker_config: Path | None, preset: str, model: Path | None,
             constant: float | None, classifier_plugin: str | None, tracker_impl: str | None,
             threshold: float | None, set_overrides: tuple[str, ...], sample_us: int | None,
@@ -83,6 +88,7 @@ def command(ctx: click.Context, input_file: Path, out_dir: Path, workers: int, s
         cfg = UpConfig(input=input_file, out_dir=out_dir, workers=workers, speed=speed,
                        no_classifier=no_classifier, verdict_mode=verdict_mode,
                        verdict_delay_events=verdict_delay_events, tracker_config=tracker_config,
+                       verdict_max_lag_events=verdict_max_lag_events,
                        preset=preset, width=width, height=height, camera=camera, site=site,
                        model=model, constant=constant, classifier_plugin=classifier_plugin,
                        tracker_impl=tracker_impl, threshold=threshold,

@@ -60,6 +60,7 @@ class UpConfig(BaseModel):
     no_classifier: bool = False
     verdict_mode: Literal["sync", "asap"] = "sync"
     verdict_delay_events: int = Field(1000, ge=0)
+    verdict_max_lag_events: int | None = Field(None, ge=1)
     tracker_config: Path | None = None
     preset: str = "bees"
     width: int | None = None
@@ -140,6 +141,8 @@ class Pipeline:
                  "--wait-subscribers", "1", "--tracks-window", "256",
                  "--verdict-mode", cfg.verdict_mode,
                  "--verdict-delay", str(cfg.verdict_delay_events),
+                 *(["--verdict-max-lag", str(cfg.verdict_max_lag_events)]
+                   if cfg.verdict_max_lag_events else []),
                  "--publish-period-ms", str(cfg.publish_period_ms)]
         if cfg.tracker_config is not None:
             targs += ["--tracker-config", str(cfg.tracker_config)]

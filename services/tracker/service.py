@@ -88,6 +88,7 @@ class TrackerServiceConfig(BaseModel):
     verdict_mode: Literal["sync", "asap"] = Field("sync")
     verdict_delay_events: int = Field(1000, ge=0, description="D of the sync mode (as run_offline).")
     verdict_timeout_s: float = Field(10.0, gt=0, description="Longest wait at a sync boundary.")
+    verdict_max_lag_events: int | None = Field(None, ge=1, description="asap: apply every verdict at most this many events after its request (wait at multiples of it for those still missing); None = never wait.")
     request_timeout_s: float = Field(2.0, gt=0, description="Per-get timeout (hung worker).")
     max_attempts: int = Field(5, ge=1, description="Sends per request before it fails.")
     max_in_flight: int = Field(4, ge=1, description="Requests in flight per worker.")
@@ -224,6 +225,7 @@ class TrackerService:
             defaultdict(list)
         self._closed_upto = -1          # sync: windows <= this are applied (late ones asap)
         self._degraded = False
+        self._lags: list[np.ndarray] = []
         self.id_offset = 0              # added to track ids on output (streams after the first)
         self.max_id_out = 0             # highest track id published by this process
         self._stall_logged = False
@@ -363,8 +365,8 @@ class TrackerService:
             n = upd.requests.shape[0]
             order = np.arange(self._order, self._order + n, dtype=np.int64)
             self._order += n
-            D = self.cfg.verdict_delay_events
-            if self.cfg.verdict_mode == "sync":
+            D = self._window_events()
+            if D is not None:
                 win = (upd.requests["event_index"] // D) if D > 0 else upd.requests["event_index"]
                 # one request per (window) group so that a window resolves independently
                 for w in np.unique(win):
@@ -376,6 +378,12 @@ class TrackerService:
                 self.dispatcher.submit(upd.requests, upd.patches, order, -1,
                                        self.cfg.request_rows)
             self.dispatcher.pump()
+
+    def _window_events(self) -> int | None:
+        """Events per verdict window: D in sync, the lag bound in bounded asap, else None."""
+        if self.cfg.verdict_mode == "sync":
+            return self.cfg.verdict_delay_events
+        return self.cfg.verdict_max_lag_events
 
     def _wait_sink_credit(self) -> None:
         """With ``tracks_window``: wait (heartbeating upstream) until the sinks caught up."""
@@ -435,23 +443,37 @@ class TrackerService:
         n = req.meta.shape[0]
         if res.prob is None:
             self.counters["verdicts_failed"] += n
+        idx = req.meta["event_index"]
         if self.cfg.verdict_mode == "asap" or req.window < 0:
             if res.prob is not None:
-                self._apply(req.meta["track_id"], res.prob)
+                self._apply(req.meta["track_id"], res.prob, idx)
+            if req.window >= 0 and req.window > self._closed_upto:
+                self._win_unresolved[req.window] -= n  # bounded asap: resolved
+            elif req.window >= 0 and res.prob is not None:
+                self.counters["verdicts_late"] += n  # beyond the lag bound (timed out)
             return
         w = req.window
         if w <= self._closed_upto:  # its window was applied without it: apply now (late)
             if res.prob is not None:
                 self.counters["verdicts_late"] += n
-                self._apply(req.meta["track_id"], res.prob)
+                self._apply(req.meta["track_id"], res.prob, idx)
             return
         self._win_unresolved[w] -= n
         if res.prob is not None:
-            self._win_results[w].append((req.order, req.meta["track_id"], res.prob))
+            self._win_results[w].append((req.order, req.meta["track_id"], res.prob, idx))
 
-    def _apply(self, ids: np.ndarray, prob: np.ndarray) -> None:
+    def _apply(self, ids: np.ndarray, prob: np.ndarray,
+               event_index: np.ndarray | None = None) -> None:
         if ids.shape[0] == 0 or self.tracker is None:
             return
+        if event_index is not None and event_index.shape[0]:
+            # verdict lag in events: applied before event `events_processed`, requested at
+            # `event_index` (sync: <= D by construction; asap: the worker round trip)
+            lag = int(self.tracker.events_processed) - event_index.astype(np.int64)
+            self._lags.append(lag)
+            m = int(lag.max())
+            if m > self.counters.get("verdict_lag_events_max", -1):
+                self.counters["verdict_lag_events_max"] = m
         upd = self.tracker.apply_verdicts(ids, prob)
         self.counters["verdicts_applied"] += int(ids.shape[0])
         self._emit(upd)
@@ -497,8 +519,9 @@ class TrackerService:
             order = np.concatenate([r[0] for r in results])
             ids = np.concatenate([r[1] for r in results])
             prob = np.concatenate([r[2] for r in results])
+            evi = np.concatenate([r[3] for r in results])
             idx = np.argsort(order, kind="stable")
-            self._apply(ids[idx], prob[idx])
+            self._apply(ids[idx], prob[idx], evi[idx])
 
     # --------------------------------------------------------------- events
     def warm_up(self) -> None:
@@ -631,13 +654,15 @@ class TrackerService:
     def _process(self, events: np.ndarray) -> None:
         """Run the core over one batch, closing sync verdict windows at their boundaries."""
         tr = self.tracker
-        if self.dispatcher is None or self.cfg.verdict_mode == "asap":
+        D = self._window_events() if self.dispatcher is not None else None
+        if D is None:
             self._emit(tr.process(events))
             self.pump()
             return
-        D = self.cfg.verdict_delay_events
         for upd, boundary in step_windows(tr, events, D):
             self._emit(upd)
+            if self.cfg.verdict_mode == "asap":
+                self.pump()  # apply what arrived; the boundary only waits for stragglers
             if boundary is not None:
                 self.close_window(boundary)
 
@@ -740,6 +765,10 @@ class TrackerService:
             for k, v in self.dispatcher.snapshot().items():
                 out[f"clf_{k}"] = v
             out["verdicts_per_worker"] = dict(self.dispatcher.per_worker)
+        if self._lags:
+            lag = np.concatenate(self._lags)
+            out["verdict_lag_events_p50"] = int(np.percentile(lag, 50))
+            out["verdict_lag_events_p99"] = int(np.percentile(lag, 99))
         if self.publish_lat_ms:
             a = np.asarray(self.publish_lat_ms)
             out["ingest_to_publish_ms_p50"] = round(float(np.percentile(a, 50)), 3)

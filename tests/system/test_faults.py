@@ -9,6 +9,7 @@ restarts*. Every test here runs a few seconds of events at real time (budget < 3
 from __future__ import annotations
 
 import io
+import json
 import time
 from pathlib import Path
 
@@ -19,7 +20,13 @@ from aemot_core.outputs import TrackCsvWriter, read_tracks_csv
 from services.sink.writers import recover
 from tests.services import fakes
 from tests.services.procs import Cluster
-from tests.system.test_pipeline import FAKE_CLF, FAKE_CORE, _expected_csv, _write_events
+from tests.system.test_pipeline import (  # noqa: F401 - sim_scene is a fixture
+    FAKE_CLF,
+    FAKE_CORE,
+    _expected_csv,
+    _write_events,
+    sim_scene,
+)
 
 
 def _rule_csv(ev: np.ndarray) -> str:
@@ -208,3 +215,52 @@ def test_up_retries_when_the_hub_port_is_taken_before_the_tracker_binds(tmp_path
     first = (out / "logs" / "tracker.attempt1.log").read_text()
     assert "Address already in use" in first
     assert (out / "tracks.csv").read_text().count("\n") == 1 + 20_000 // fakes.SAMPLE_EVERY
+
+
+def valid_row_difference(a: Path, b: Path) -> float:
+    """Fraction of valid-track rows in one tracks.csv and not the other (1 - |A∩B| / |A∪B|).
+
+    Rows are compared by ``(t_us, x, y)`` rounded to 0.01 px, not by id (ids shift once one
+    lifecycle change moved).
+    """
+    from aemot_core.outputs import TrackStatus
+
+    def rows(p: Path) -> set:
+        r = read_tracks_csv(p)
+        r = r[r["status"] == TrackStatus.VALID]
+        return set(zip(r["t_us"].tolist(), np.round(r["x"], 2).tolist(),
+                       np.round(r["y"], 2).tolist()))
+
+    ra, rb = rows(a), rows(b)
+    return 1.0 - len(ra & rb) / max(1, len(ra | rb))
+
+
+#: Documented bound (services/README.md, *Verdict modes*): asap with --verdict-max-lag D at
+#: --speed max on the rendered sparse scene, vs offline `aemot track --verdict-delay-events D`.
+ASAP_BOUNDED_MAX_DIFFERENCE = 0.15
+
+
+@pytest.mark.timeout(150)
+def test_asap_with_a_lag_bound_stays_within_the_documented_difference(
+        tmp_path: Path, sim_scene: Path) -> None:
+    from tests.system.test_pipeline import _aemot
+
+    D = 1000
+    off = tmp_path / "offline"
+    off.mkdir()
+    r = _aemot("track", str(sim_scene), "-o", str(off / "tracks.csv"), "--verdict-delay-events",
+               str(D), "--no-progress", timeout=120)
+    assert r.returncode == 0, r.stderr
+    up = tmp_path / "up"
+    r = _aemot("up", "--input", str(sim_scene), "--out-dir", str(up), "--workers", "2",
+               "--speed", "max", "--verdict-mode", "asap", "--verdict-max-lag", str(D),
+               "--timeout", "120", timeout=130)
+    assert r.returncode == 0, r.stderr + (up / "logs" / "tracker.log").read_text()[-3000:]
+    t = json.loads((up / "summary.json").read_text())["services"]["tracker"]["summary"]
+    assert t["verdict_lag_events_max"] <= D and t["verdicts_late"] == 0, t
+    assert t["verdicts_failed"] == 0
+    diff = valid_row_difference(off / "tracks.csv", up / "tracks.csv")
+    print(f"\nasap --verdict-max-lag {D}: {diff:.3f} of valid rows differ from offline; verdict "
+          f"lag p50/p99/max {t['verdict_lag_events_p50']}/{t['verdict_lag_events_p99']}/"
+          f"{t['verdict_lag_events_max']} events")
+    assert diff <= ASAP_BOUNDED_MAX_DIFFERENCE
