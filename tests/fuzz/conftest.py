@@ -55,15 +55,13 @@ def fresh_path(folder: Path, ext: str) -> Path:
     return d / f"input{ext}"
 
 
-#: Outcomes of ``check_read`` for damaged AEDAT4 files that hit the known bug of the ``aedat``
-#: package (Rust panic -> pyo3 PanicException, a BaseException, or a process abort). Counted
-#: here instead of failing the hypothesis tests; ``test_fuzz_io.py::test_aedat4_header_bitflip``
-#: pins the bug with deterministic cases (strict xfail).
-KNOWN_AEDAT4_FAILURES: list[str] = []
-
-
 def _read_in_fork(path: Path, timeout_s: float = 25.0) -> None:
-    """check_read in a forked child (an aedat panic can abort the whole interpreter)."""
+    """check_read in a forked child.
+
+    The ``aedat`` package used to panic (pyo3 ``PanicException``) or abort the interpreter on
+    a damaged AEDAT4 header; ``aemot_core.io._aedat4.check_header`` prevents that now, and the
+    fork keeps a regression from killing the test session: it fails the test instead.
+    """
     import os
     import time
 
@@ -95,21 +93,17 @@ def _read_in_fork(path: Path, timeout_s: float = 25.0) -> None:
         time.sleep(0.005)
     with os.fdopen(r, "rb") as fp:
         text = fp.read().decode(errors="replace")
-    if os.WIFSIGNALED(status):
-        KNOWN_AEDAT4_FAILURES.append(f"abort (signal {os.WTERMSIG(status)})")
-        return
+    assert not os.WIFSIGNALED(status), \
+        f"{path}: the AEDAT4 reader killed the process (signal {os.WTERMSIG(status)})"
     code = os.WEXITSTATUS(status)
-    if code == 2:
-        KNOWN_AEDAT4_FAILURES.append(text)
-        return
-    assert code == 0, f"{path}: {text}"
+    assert code == 0, f"{path}: {'Rust panic escaped: ' if code == 2 else ''}{text}"
 
 
 def check_read(path: Path, _isolated: bool = False, **kwargs) -> np.ndarray | None:
     """The reader property: valid events, or FormatError/InputError naming the file.
 
     Any other exception type propagates and fails the test. Files detected as AEDAT4 are
-    read in a forked child (see ``KNOWN_AEDAT4_FAILURES``).
+    read in a forked child (see ``_read_in_fork``).
     """
     from aemot_core.io import detect_format, open_events
 

@@ -95,13 +95,13 @@ def test_bitflipped_real(fuzz_dir, i, flips, head_only, keep):
     check_read(p)
 
 
-# ------------------------------------------------------------------ known bug: aedat panics
+# ----------------------------------------- formerly a bug: aedat panicked on a damaged header
 
-_AEDAT4_CASES = [  # (recording, byte offset, bit) - one bit flipped in the XML header
-    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 15, 0),     # PanicException (slice range)
-    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 159, 7),    # PanicException (char boundary)
-    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 91, 7),     # interpreter abort, SIGABRT
-    ("traffic-davis346-aedat4/traffic_davis346.aedat4", 224, 7),  # interpreter abort, SIGABRT
+_AEDAT4_CASES = [  # (recording, byte offset, bit) - one bit flipped in the header
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 15, 0),     # was PanicException (slice range)
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 159, 7),    # was PanicException (char boundary)
+    ("dvxplorer-person-1/dvxplorer_person_1.aedat4", 91, 7),     # was interpreter abort, SIGABRT
+    ("traffic-davis346-aedat4/traffic_davis346.aedat4", 224, 7),  # was interpreter abort, SIGABRT
 ]
 
 _CHILD = """
@@ -111,22 +111,19 @@ from aemot_core.errors import FormatError
 from aemot_core.io import open_events
 try:
     list(open_events(Path(sys.argv[1])))
-except FormatError:
+except FormatError as e:
+    print(e)
     sys.exit(0)
 print("OK, no error")
 """
 
 
+# One flipped bit in an AEDAT4 header used to make the `aedat` package (Rust, via pyo3) panic
+# inside aedat.Decoder(path) - it reads the header's flatbuffer unchecked and its XML as
+# unchecked UTF-8 - either as a pyo3 PanicException (a BaseException) or as an abort of the
+# whole interpreter (SIGABRT). io/_aedat4.check_header now verifies the header in Python first.
+# Still run in a child process: a regression must fail this test, not kill pytest.
 @pytest.mark.timeout(120)
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: one flipped bit in an AEDAT4 header makes the `aedat` package (Rust, via pyo3) "
-    "panic inside aedat.Decoder(path) (roxmltree tokenizer / slice indexing on the corrupt "
-    "XML description): either a pyo3 PanicException - a BaseException, so the "
-    "`except (RuntimeError, OSError, ValueError)` in io/_aedat4.py:_decoder lets it escape "
-    "instead of raising FormatError - or a 'panic in a destructor during cleanup' that "
-    "aborts the whole Python process (SIGABRT, rc 134). Fix: validate the header length / "
-    "XML before handing it to aedat, catch BaseException subclasses named PanicException, "
-    "or decode the header in a subprocess."))
 @pytest.mark.parametrize("rel,offset,bit", _AEDAT4_CASES)
 def test_aedat4_header_bitflip(tmp_path, rel, offset, bit):
     import subprocess
@@ -144,6 +141,9 @@ def test_aedat4_header_bitflip(tmp_path, rel, offset, bit):
                           timeout=100, cwd=str(Path(__file__).resolve().parents[2]))
     assert proc.returncode == 0, (
         f"rc={proc.returncode}; stderr tail: {proc.stderr.decode(errors='replace')[-300:]}")
+    out = proc.stdout.decode()
+    assert "OK, no error" not in out
+    assert str(p) in out and "not a readable AEDAT 4.0 file" in out, out
 
 
 @pytest.mark.parametrize("content", [b"t,x,y,p\n1,2,3,4\n#", b"x,y,p,t\n1,2,1,4\n# end"])
