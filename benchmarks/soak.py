@@ -421,16 +421,29 @@ def report(args: argparse.Namespace, scene_info: dict, summary: dict, samples: l
     long_lived = {n: r for n, r in rss.items() if r and n != "soak-sampler"}
     # memory flat: no service's RSS peak in the last quarter of the run (after warm-up) exceeds
     # its peak of the first half by more than 2 % (or 2 MB)
-    verdict["memory_flat"] = all(
-        r["peak_last_quarter_mb"] <= r["peak_first_half_mb"] + max(0.02 * r["peak_first_half_mb"], 2.0)
-        for r in long_lived.values())
+    if args.mode == "soak":
+        verdict["memory_flat"] = all(
+            r["peak_last_quarter_mb"] <= r["peak_first_half_mb"]
+            + max(0.02 * r["peak_first_half_mb"], 2.0) for r in long_lived.values())
     verdict["queues_bounded"] = bool(binfl.size and binfl.max() <= 64)
     if args.mode == "soak" and p50.size >= 4:
         verdict["latency_not_growing"] = bool(np.median(p50[n_half:]) <=
                                               2 * np.median(p50[:n_half]) + 5)
-    if args.mode == "burst" and lag.size:
+    recovery: dict[str, Any] = {}
+    if args.mode == "burst" and lag.size and bursts:
+        # recovered: the lag is back to its pre-burst level (+100 ms) and stays there (+250 ms)
+        lag_t, _ = _series(samples, lambda s: s.get("schedule_lag_ms"))
+        b0, b1 = bursts[0]
+        pre = lag[(lag_t < b0) & (lag_t > start_wall + 5)]
+        pre_max = float(pre.max()) if pre.size else 0.0
+        after = np.nonzero((lag_t > b1) & (lag <= pre_max + 100))[0]
         tail = lag[int(len(lag) * 0.85):]
-        verdict["lag_recovered"] = bool(tail.size and tail.max() < 200)
+        recovery = {"pre_burst_lag_max_ms": round(pre_max), "lag_max_ms": round(float(lag.max())),
+                    "recovered_s_after_burst": round(float(lag_t[after[0]] - b1), 1)
+                    if after.size else None,
+                    "tail_lag_max_ms": round(float(tail.max())) if tail.size else None}
+        verdict["lag_recovered"] = bool(after.size and tail.size
+                                        and tail.max() <= pre_max + 250)
     plotted = plot(samples, out / f"{args.mode}.png",
                    f"{args.mode}: {args.rate / 1e3:g} k events/s"
                    + (f", burst x{args.burst_factor:g} for {args.burst_s:g} s"
@@ -442,7 +455,8 @@ def report(args: argparse.Namespace, scene_info: dict, summary: dict, samples: l
                     "python": platform.python_version()},
         "scene": scene_info, "wall_s": round(wall, 1), "sampler_error": error,
         "run": summary["run"], "source": src, "tracker": trk, "sink": snk,
-        "rss": rss, "verdict": verdict, "bursts_wall_s": bursts, "samples": samples,
+        "rss": rss, "verdict": verdict, "bursts_wall_s": bursts, "recovery": recovery,
+        "samples": samples,
     }
     (out / f"{args.mode}.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
     md = _markdown(args, result, infl, binfl, pend, p50, p99, lag, plotted)
@@ -486,22 +500,36 @@ def _markdown(args, r, infl, binfl, pend, p50, p99, lag, plotted) -> str:
              f"in flight max {int(binfl.max()) if binfl.size else '–'} (credit window 64), "
              f"events in flight max {int(infl.max()) if infl.size else '–'}, patches waiting "
              f"for a worker max {int(pend.max()) if pend.size else '–'} |")
-    L.append(f"| memory flat | {'**yes**' if v['memory_flat'] else '**NO**'} (criterion: "
-             "no service's RSS peak in the last quarter exceeds its peak of the first half by "
-             f"more than 2 % or 2 MB; the first {args.warmup_s:g} s after the first event are "
-             "warm-up) |")
+    if "memory_flat" in v:
+        L.append(f"| memory flat | {'**yes**' if v['memory_flat'] else '**NO**'} (criterion: "
+                 "no service's RSS peak in the last quarter exceeds its peak of the first half "
+                 f"by more than 2 % or 2 MB; the first {args.warmup_s:g} s after the first "
+                 "event are warm-up) |")
     if "latency_not_growing" in v:
         L.append(f"| latency not growing | {'**yes**' if v['latency_not_growing'] else '**NO**'}"
                  f": median of the windowed p50 {np.median(p50[:len(p50) // 2]):.1f} ms in the "
                  f"first half, {np.median(p50[len(p50) // 2:]):.1f} ms in the second |")
     if "lag_recovered" in v:
+        rc = r["recovery"]
         L.append(f"| lag worked off after the burst | "
                  f"{'**yes**' if v['lag_recovered'] else '**NO**'}: tracker behind schedule "
-                 f"max {lag.max():.0f} ms, in the last 15 % of the run max "
-                 f"{lag[int(len(lag) * 0.85):].max():.0f} ms |")
-    L += ["", "| service | RSS at start (MB) | after warm-up | peak, first half | peak, last "
-          "quarter | end | fitted slope (MB/min) |", "|---|---|---|---|---|---|---|"]
+                 f"{rc['pre_burst_lag_max_ms']} ms at most before the burst, "
+                 f"{rc['lag_max_ms']} ms at the peak, back to the pre-burst level "
+                 f"{_fmt(rc['recovered_s_after_burst'])} s after the burst ended, "
+                 f"{_fmt(rc['tail_lag_max_ms'])} ms at most in the last 15 % of the run |")
+    if args.mode == "burst" and r["bursts_wall_s"]:
+        b0 = r["bursts_wall_s"][0][0]
+        L += ["", "| service | RSS before the burst (MB, max) | peak | end |", "|---|---|---|---|"]
+        for n in r["rss"]:
+            t, v = _series(r["samples"], lambda s, n=n: s["procs"][n]["rss_mb"])
+            if v.size and (t < b0).any():
+                L.append(f"| {n} | {v[t < b0].max():.1f} | {v.max():.1f} | {v[-1]:.1f} |")
+    else:
+        L += ["", "| service | RSS at start (MB) | after warm-up | peak, first half | peak, "
+              "last quarter | end | fitted slope (MB/min) |", "|---|---|---|---|---|---|---|"]
     for n, t in r["rss"].items():
+        if args.mode == "burst":
+            break
         if t:
             L.append(f"| {n} | {t['start_mb']} | {t['after_warmup_mb']} | "
                      f"{t['peak_first_half_mb']} | {t['peak_last_quarter_mb']} | {t['end_mb']} | "
@@ -551,7 +579,8 @@ def main() -> int:
     p.add_argument("--after-s", type=float, default=45.0, help="Nominal rate after the burst.")
     p.add_argument("--verdicts", choices=["asap", "sync", "rule"], default="asap")
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--sample-s", type=float, default=5.0)
+    p.add_argument("--sample-s", type=float, default=None,
+                   help="Sampling period (default 5 s for soak, 2 s for burst).")
     p.add_argument("--warmup-s", type=float, default=30.0,
                    help="Seconds after the first event excluded from the memory trend.")
     p.add_argument("--seed", type=int, default=7)
@@ -573,6 +602,8 @@ def main() -> int:
         print(f"report: {args.out / (a.mode + '.md')} {verdict}")
         return 0
     command = "python benchmarks/soak.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    if args.sample_s is None:
+        args.sample_s = 5.0 if args.mode == "soak" else 2.0
     work = args.work_dir / args.mode
     work.mkdir(parents=True, exist_ok=True)
     args.out.mkdir(parents=True, exist_ok=True)
