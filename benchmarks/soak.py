@@ -44,6 +44,7 @@ import math
 import os
 import platform
 import shlex
+import subprocess
 import sys
 import threading
 import time
@@ -112,6 +113,61 @@ def make_scene(path: Path, profile: list[tuple[float, float]], rate: float,
     np.save(path, ev)
     path.with_suffix(".json").write_text(json.dumps({"width": WIDTH, "height": HEIGHT}))
     return {"events": int(ev.shape[0]), "span_s": t0 / 1e6, "segments": segs}
+
+
+def render_swarm(folder: Path, seed: int, duration_s: float) -> Path:
+    """The simulator's rendered ``swarm`` preset (``aemot simulate swarm``), cached in ``folder``.
+
+    1280x720, ~80 visible objects, foliage clutter, ~0.94 M events/s: the density of the paper's
+    Bee Swarm Dataset (~1 M events/s), with objects the shipped classifier accepts.
+    """
+    out = folder / f"swarm-s{seed}-{duration_s:g}s"
+    if not (out / "events.npy").exists():
+        log.info("rendering the swarm scene (%g s, seed %d) into %s ...", duration_s, seed, out)
+        subprocess.run([sys.executable, "-m", "aemot_core.cli", "simulate", "swarm", "--seed",
+                        str(seed), "--duration-s", str(duration_s), "-o", str(out)],
+                       check=True, cwd=REPO, timeout=1800)
+    return out / "events.npy"
+
+
+def make_warped_scene(path: Path, source: Path, profile: list[tuple[float, float]],
+                      rate: float) -> dict[str, Any]:
+    """Write ``path``: ``source`` events time-warped to ``rate * factor`` per segment.
+
+    Segment ``(duration_s, factor)`` takes the next ``rate * factor * duration_s`` events of the
+    source (cycling through it, each pass shifted in time) and maps their times linearly onto
+    the segment, so the content is the rendered scene in slow motion (and ``factor`` times less
+    slow in a burst); objects keep their paths, only their speed in event time changes.
+    """
+    from aemot_core.events import EVENT_DTYPE
+
+    src = np.load(source, mmap_mode="r")
+    n_src = int(src.shape[0])
+    t_src = np.asarray(src["t"], dtype=np.int64)
+    span = int(t_src[-1] - t_src[0]) + 1
+    segs, parts, t0, pos = [], [], 0, 0
+    for dur_s, factor in profile:
+        n = int(round(rate * factor * dur_s))
+        idx = (pos + np.arange(n)) % n_src
+        passes = (pos + np.arange(n)) // n_src
+        s = (t_src[idx] - t_src[0]) + passes * span             # continuous source time
+        s0, s1 = int(s[0]), int(s[-1]) + 1
+        ev = np.empty(n, EVENT_DTYPE)
+        for f in ("x", "y", "p"):
+            ev[f] = src[f][idx]
+        t1 = t0 + int(dur_s * 1e6)
+        ev["t"] = t0 + ((s - s0) * ((t1 - t0) / max(s1 - s0, 1))).astype(np.int64)
+        parts.append(ev)
+        segs.append({"t0_s": t0 / 1e6, "t1_s": t1 / 1e6, "factor": factor, "events": n,
+                     "events_per_s": round(n / dur_s),
+                     "slow_motion": round((t1 - t0) / max(s1 - s0, 1), 2)})
+        pos += n
+        t0 = t1
+    ev = np.concatenate(parts)
+    np.save(path, ev)
+    path.with_suffix(".json").write_text(json.dumps({"width": WIDTH, "height": HEIGHT}))
+    return {"events": int(ev.shape[0]), "span_s": t0 / 1e6, "segments": segs,
+            "source": str(source), "source_events_per_s": round(n_src / (span / 1e6))}
 
 
 # ------------------------------------------------------------------------------- sampling
@@ -468,6 +524,15 @@ def _fmt(x: Any) -> str:
     return "–" if x is None else (f"{x:,}" if isinstance(x, int) else str(x))
 
 
+def _scene_text(args, r) -> str:
+    if getattr(args, "scene", "synthetic") == "rendered":
+        sm = r["scene"]["segments"][0].get("slow_motion", 0)
+        return (f"rendered swarm scene (`aemot simulate swarm --seed {args.seed} --duration-s "
+                f"{args.render_s:g}`, {r['scene'].get('source_events_per_s', 0) / 1e6:.2f} M "
+                f"events/s, ~80 objects, foliage) in {sm:g}x slow motion")
+    return f"seeded synthetic blob scene (seed {args.seed})"
+
+
 def _markdown(args, r, infl, binfl, pend, p50, p99, lag, plotted) -> str:
     src, trk, snk, run = r["source"], r["tracker"], r["sink"], r["run"]
     seg = r["scene"]["segments"]
@@ -478,13 +543,13 @@ def _markdown(args, r, infl, binfl, pend, p50, p99, lag, plotted) -> str:
     if args.mode == "soak":
         L += [f"Real pipeline (`services.up.Pipeline`: tracker, sink (Parquet), "
               f"{args.workers if args.verdicts != 'rule' else 0} classifier worker(s), source "
-              f"looping a {r['scene']['span_s']:g} s seeded swarm scene "
+              f"looping a {r['scene']['span_s']:.1f} s {_scene_text(args, r)} "
               f"{math.ceil(args.expected_s / r['scene']['span_s'])} times in real time; "
               f"verdicts `{args.verdicts}`), **{seg[0]['events_per_s'] / 1e3:.0f} k events/s** "
               f"for {args.duration_s:g} s, sampled every {args.sample_s:g} s.", ""]
     else:
         b = [s for s in seg if s["factor"] != 1][0]
-        L += [f"Real pipeline as in the soak; one pass of a scene at "
+        L += [f"Real pipeline as in the soak; one pass of a {_scene_text(args, r)} at "
               f"**{seg[0]['events_per_s'] / 1e3:.0f} k events/s** with a burst of "
               f"**{b['events_per_s'] / 1e3:.0f} k events/s** (x{b['factor']:g}) from "
               f"{b['t0_s']:g} s to {b['t1_s']:g} s of event time, replayed in real time; "
@@ -547,6 +612,8 @@ def _markdown(args, r, infl, binfl, pend, p50, p99, lag, plotted) -> str:
                  f"{p99.max():.1f} ms |")
     if lag.size:
         L.append(f"| tracker behind event-time schedule | max {lag.max():.0f} ms |")
+    L.append(f"| tracks | created {_fmt(trk.get('core_created'))}, promoted to valid "
+             f"{_fmt(trk.get('core_promoted'))}, deleted {_fmt(trk.get('core_deleted'))} |")
     L.append(f"| verdicts | applied {_fmt(trk.get('verdicts_applied'))}, failed "
              f"{_fmt(trk.get('verdicts_failed'))}, RTT p50/p99 {_fmt(trk.get('clf_rtt_ms_p50'))}"
              f" / {_fmt(trk.get('clf_rtt_ms_p99'))} ms |")
@@ -572,7 +639,14 @@ def main() -> int:
                    help="Nominal event rate (events/s); default 100 k, which the real tracker "
                         "sustains in real time on a loaded 2-core machine.")
     p.add_argument("--duration-s", type=float, default=600.0, help="Soak duration.")
-    p.add_argument("--scene-s", type=float, default=10.0, help="Scene length (soak loops it).")
+    p.add_argument("--scene", choices=["rendered", "synthetic"], default="rendered",
+                   help="rendered: the simulator's swarm preset (the paper's density, ~0.94 M "
+                        "events/s) in slow motion down to --rate; synthetic: Gaussian blobs "
+                        "(aemot_core.synthetic) at --rate, which the shipped classifier rejects "
+                        "(all tracks stay candidates).")
+    p.add_argument("--render-s", type=float, default=3.0, help="Rendered scene length (s).")
+    p.add_argument("--scene-s", type=float, default=10.0,
+                   help="Synthetic scene length (the soak loops it).")
     p.add_argument("--burst-factor", type=float, default=8.0)
     p.add_argument("--burst-s", type=float, default=5.0)
     p.add_argument("--before-s", type=float, default=20.0, help="Nominal rate before the burst.")
@@ -583,7 +657,7 @@ def main() -> int:
                    help="Sampling period (default 5 s for soak, 2 s for burst).")
     p.add_argument("--warmup-s", type=float, default=30.0,
                    help="Seconds after the first event excluded from the memory trend.")
-    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--seed", type=int, default=11)
     p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
     p.add_argument("--work-dir", type=Path, default=REPO / "build" / "soak")
     p.add_argument("--report-only", type=Path, default=None, metavar="JSON",
@@ -608,15 +682,25 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     args.out.mkdir(parents=True, exist_ok=True)
     scene = work / "scene.npy"
+    if args.scene == "rendered":
+        source = render_swarm(args.work_dir, args.seed, args.render_s)
+        n_src = np.load(source, mmap_mode="r").shape[0]
+        # soak: one pass of the rendered scene per loop, slowed down to --rate
+        scene_s = n_src / args.rate
+    else:
+        scene_s = args.scene_s
     if args.mode == "soak":
-        profile = [(args.scene_s, 1.0)]
-        loops = max(1, math.ceil(args.duration_s / args.scene_s))
-        args.expected_s = loops * args.scene_s
+        profile = [(scene_s, 1.0)]
+        loops = max(1, math.ceil(args.duration_s / scene_s))
+        args.expected_s = loops * scene_s
     else:
         profile = [(args.before_s, 1.0), (args.burst_s, args.burst_factor), (args.after_s, 1.0)]
         loops = 1
         args.expected_s = args.before_s + args.burst_s + args.after_s
-    info = make_scene(scene, profile, args.rate, args.seed)
+    if args.scene == "rendered":
+        info = make_warped_scene(scene, source, profile, args.rate)
+    else:
+        info = make_scene(scene, profile, args.rate, args.seed)
     log.info("scene %s: %s", scene, json.dumps(info["segments"]))
     run_dir = work / "run"
     summary, samples, error, wall = run_pipeline(args, scene, run_dir, loops)
