@@ -442,10 +442,11 @@ def plot(samples: list[dict], path: Path, title: str, bursts: list[tuple[float, 
     return True
 
 
-def _first_event_wall(samples: list[dict]) -> float:
+def _first_event_wall(samples: list[dict], rate: float) -> float:
+    """Sampler time of the first published event (back-extrapolated at the nominal rate)."""
     t, v = _series(samples, lambda s: s["status"]["source"]["counters"]["events"])
     nz = np.nonzero(v > 0)[0]
-    return float(t[nz[0]]) if nz.size else 0.0
+    return float(t[nz[0]] - v[nz[0]] / rate) if nz.size else 0.0
 
 
 def report(args: argparse.Namespace, scene_info: dict, summary: dict, samples: list[dict],
@@ -456,7 +457,7 @@ def report(args: argparse.Namespace, scene_info: dict, summary: dict, samples: l
     trk = svc["tracker"]["summary"] or {}
     snk = svc["sink"]["summary"] or {}
     names = sorted({n for s in samples for n in s["procs"]})
-    start_wall = _first_event_wall(samples)
+    start_wall = _first_event_wall(samples, args.rate)
     warm = start_wall + args.warmup_s
     rss = {n: rss_trend(samples, n, warm) for n in names}
     _, infl = _series(samples, lambda s: s["queue"]["events_in_flight"])
