@@ -15,11 +15,15 @@ the source looping the scene) and samples, every ``--sample-s`` seconds while it
 
 Two modes:
 
-* ``soak``: a seeded synthetic swarm (blobs appearing and leaving, constant mean rate
-  ``--rate``) replayed in real time, looped for ``--duration-s``. Pass criteria: memory flat
-  (RSS slope over the run after warm-up), no growing queue, nothing lost end to end.
+* ``soak``: the simulator's rendered ``swarm`` scene (``aemot simulate swarm``: ~80 objects,
+  foliage clutter, ~0.94 M events/s, the density of the paper's Bee Swarm Dataset), played in
+  slow motion at ``--rate`` (default 100 k events/s, what the real tracker sustains in real
+  time on a shared 2-core machine) and looped for ``--duration-s``. Pass criteria: memory flat
+  (no service's RSS peak in the last quarter above its first-half peak by more than 2 %),
+  no growing queue, latency not growing, nothing lost end to end. ``--scene synthetic`` uses
+  Gaussian blobs of ``aemot_core.synthetic`` instead (which the shipped classifier rejects).
 * ``burst``: the same scene at ``--rate``, with ``--burst-s`` seconds at ``--burst-factor``
-  times the rate in the middle, replayed once in real time. It shows the back-pressure of
+  times the rate in the middle (the scene plays that much faster), replayed once in real time. It shows the back-pressure of
   ``services/README.md``: the tracker cannot keep up during the burst, the credit window
   stops the source (it falls behind schedule instead of dropping or queueing), in-flight
   events stay bounded, the lag is worked off after the burst, and every event is tracked.
