@@ -111,6 +111,17 @@ class AssociationConfig(_Model):
         "unbiased velocities (the refresh shortens the EKF dt).")
     grid_cell_px: int = Field(16, ge=4, le=256, description="Spatial-grid cell for association (does not change results).")
     max_matches: int = Field(32, ge=2, le=1024, description="Most tracks one event can be associated to.")
+    coast_crowded: Literal["off", "overlap", "converging"] = Field(
+        "off",
+        description="Coasting through crossings (not in PAPER/REF): a valid track whose gate overlaps another "
+        "valid track's gate (bounding circles, checked every crowding_check_us) gets predict-only for the "
+        "events it alone matches, so neither track is pulled off its object while two objects cross. "
+        "'overlap': while the gates overlap; 'converging': only while the two approach each other. "
+        "Keeps identities at slow X crossings (400 px/s: 6/6 seeds vs 0/6), but on the simulated "
+        "swarm it raises identity switches (109 -> 119 converging, 134 overlap), so the default is off "
+        "(benchmarks/sweep.py, README).")
+    crowding_check_us: int = Field(1000, ge=1, description="Interval (event time) of the valid-gate overlap check used by coast_crowded.")
+    coast_max_ms: float = Field(150.0, gt=0, description="Coast only pairs that separate within this time at their relative speed (2 (R1 + R2) / |v1 - v2|), so objects moving side by side keep updating.")
 
 
 class ManagementConfig(_Model):

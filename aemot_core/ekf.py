@@ -47,7 +47,7 @@ N_STATE = 10
 # layout of a track row (float64): state, covariance, scratch
 OX = 0
 OP = 10          # covariance, row-major 10 x 10
-OWK = 110        # scratch: P Cᵀ (30), K (30), diagnostics (3)
+OWK = 110        # scratch: P Cᵀ (30, by column), K (30, by column), diagnostics (3)
 ROW_LEN = 173
 
 VEL_ISOTROPIC = 0
@@ -191,24 +191,37 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         rg = 4.0 * n_t
     i0 = -h1
     i1 = -h2
-    # PCt = P Cᵀ (10 x 3)
+    # PCt = P Cᵀ (10 x 3), stored by column at OWK (col 0), OWK+10 (col 1), OWK+20 (col 2).
+    # P is exactly symmetric, so column c of P is row c: sums of contiguous rows vectorise.
     for r in range(N_STATE):
-        tf[i, OWK + 3 * (r) + 0] = (tf[i, OP + 10 * r + IX_X] * c0x + tf[i, OP + 10 * r + IX_Y] * c0y + tf[i, OP + 10 * r + IX_L1] * c0l1 + tf[i, OP + 10 * r + IX_L2] * c0l2
-                     + tf[i, OP + 10 * r + IX_TH] * c0t + tf[i, OP + 10 * r + IX_DX] * c0dx + tf[i, OP + 10 * r + IX_DY] * c0dy)
-        tf[i, OWK + 3 * (r) + 1] = (tf[i, OP + 10 * r + IX_X] * c1x + tf[i, OP + 10 * r + IX_Y] * c1y + tf[i, OP + 10 * r + IX_L1] * c1l1 + tf[i, OP + 10 * r + IX_L2] * c1l2
-                     + tf[i, OP + 10 * r + IX_TH] * c1t + tf[i, OP + 10 * r + IX_DX] * c1dx + tf[i, OP + 10 * r + IX_DY] * c1dy)
-        tf[i, OWK + 3 * (r) + 2] = tf[i, OP + 10 * r + IX_L1] * c2l1 + tf[i, OP + 10 * r + IX_L2] * c2l2
+        px_ = tf[i, OP + 10 * IX_X + r]
+        py_ = tf[i, OP + 10 * IX_Y + r]
+        pl1 = tf[i, OP + 10 * IX_L1 + r]
+        pl2 = tf[i, OP + 10 * IX_L2 + r]
+        pth = tf[i, OP + 10 * IX_TH + r]
+        pdx = tf[i, OP + 10 * IX_DX + r]
+        pdy = tf[i, OP + 10 * IX_DY + r]
+        tf[i, OWK + r] = (px_ * c0x + py_ * c0y + pl1 * c0l1 + pl2 * c0l2 + pth * c0t
+                          + pdx * c0dx + pdy * c0dy)
+        tf[i, OWK + 10 + r] = (px_ * c1x + py_ * c1y + pl1 * c1l1 + pl2 * c1l2 + pth * c1t
+                               + pdx * c1dx + pdy * c1dy)
+        tf[i, OWK + 20 + r] = pl1 * c2l1 + pl2 * c2l2
     # S = C P Cᵀ + R (symmetric 3x3)
-    s00 = (c0x * tf[i, OWK + 3 * (IX_X) + 0] + c0y * tf[i, OWK + 3 * (IX_Y) + 0] + c0l1 * tf[i, OWK + 3 * (IX_L1) + 0] + c0l2 * tf[i, OWK + 3 * (IX_L2) + 0]
-           + c0t * tf[i, OWK + 3 * (IX_TH) + 0] + c0dx * tf[i, OWK + 3 * (IX_DX) + 0] + c0dy * tf[i, OWK + 3 * (IX_DY) + 0]) + 1.0
-    s01 = (c0x * tf[i, OWK + 3 * (IX_X) + 1] + c0y * tf[i, OWK + 3 * (IX_Y) + 1] + c0l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c0l2 * tf[i, OWK + 3 * (IX_L2) + 1]
-           + c0t * tf[i, OWK + 3 * (IX_TH) + 1] + c0dx * tf[i, OWK + 3 * (IX_DX) + 1] + c0dy * tf[i, OWK + 3 * (IX_DY) + 1])
-    s11 = (c1x * tf[i, OWK + 3 * (IX_X) + 1] + c1y * tf[i, OWK + 3 * (IX_Y) + 1] + c1l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c1l2 * tf[i, OWK + 3 * (IX_L2) + 1]
-           + c1t * tf[i, OWK + 3 * (IX_TH) + 1] + c1dx * tf[i, OWK + 3 * (IX_DX) + 1] + c1dy * tf[i, OWK + 3 * (IX_DY) + 1]) + 1.0
+    s00 = (c0x * tf[i, OWK + IX_X] + c0y * tf[i, OWK + IX_Y] + c0l1 * tf[i, OWK + IX_L1]
+           + c0l2 * tf[i, OWK + IX_L2] + c0t * tf[i, OWK + IX_TH] + c0dx * tf[i, OWK + IX_DX]
+           + c0dy * tf[i, OWK + IX_DY]) + 1.0
+    s01 = (c0x * tf[i, OWK + 10 + IX_X] + c0y * tf[i, OWK + 10 + IX_Y]
+           + c0l1 * tf[i, OWK + 10 + IX_L1] + c0l2 * tf[i, OWK + 10 + IX_L2]
+           + c0t * tf[i, OWK + 10 + IX_TH] + c0dx * tf[i, OWK + 10 + IX_DX]
+           + c0dy * tf[i, OWK + 10 + IX_DY])
+    s11 = (c1x * tf[i, OWK + 10 + IX_X] + c1y * tf[i, OWK + 10 + IX_Y]
+           + c1l1 * tf[i, OWK + 10 + IX_L1] + c1l2 * tf[i, OWK + 10 + IX_L2]
+           + c1t * tf[i, OWK + 10 + IX_TH] + c1dx * tf[i, OWK + 10 + IX_DX]
+           + c1dy * tf[i, OWK + 10 + IX_DY]) + 1.0
     if use_g:
-        s02 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 0] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 0]
-        s12 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 1] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 1]
-        s22 = c2l1 * tf[i, OWK + 3 * (IX_L1) + 2] + c2l2 * tf[i, OWK + 3 * (IX_L2) + 2] + rg
+        s02 = c2l1 * tf[i, OWK + IX_L1] + c2l2 * tf[i, OWK + IX_L2]
+        s12 = c2l1 * tf[i, OWK + 10 + IX_L1] + c2l2 * tf[i, OWK + 10 + IX_L2]
+        s22 = c2l1 * tf[i, OWK + 20 + IX_L1] + c2l2 * tf[i, OWK + 20 + IX_L2] + rg
     else:
         s02 = 0.0
         s12 = 0.0
@@ -234,30 +247,32 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         A02 = 0.0
         A12 = 0.0
         A22 = 0.0
-    # K = PCt S⁻¹ ; x += K innov
+    # K = PCt S⁻¹ (stored by column at OWK+30, +40, +50); x += K innov
     for r in range(N_STATE):
-        p0 = tf[i, OWK + 3 * (r) + 0]
-        p1 = tf[i, OWK + 3 * (r) + 1]
-        p2 = tf[i, OWK + 3 * (r) + 2]
+        p0 = tf[i, OWK + r]
+        p1 = tf[i, OWK + 10 + r]
+        p2 = tf[i, OWK + 20 + r]
         k0 = p0 * A00 + p1 * A01 + p2 * A02
         k1 = p0 * A01 + p1 * A11 + p2 * A12
         k2 = p0 * A02 + p1 * A12 + p2 * A22
-        tf[i, OWK + 30 + 3 * r + 0] = k0
-        tf[i, OWK + 30 + 3 * r + 1] = k1
-        tf[i, OWK + 30 + 3 * r + 2] = k2
+        tf[i, OWK + 30 + r] = k0
+        tf[i, OWK + 40 + r] = k1
+        tf[i, OWK + 50 + r] = k2
         tf[i, r] += k0 * i0 + k1 * i1 + k2 * i2
     if joseph:
         _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t,
-                c1dx, c1dy, c2l1, c2l2, rg if use_g else 0.0)
+                    c1dx, c1dy, c2l1, c2l2, rg if use_g else 0.0)
     else:
-        # P <- P - K (P Cᵀ)ᵀ, kept exactly symmetric
+        # P <- P - K (P Cᵀ)ᵀ on the upper triangle, mirrored: exactly symmetric
         for r in range(N_STATE):
+            k0 = tf[i, OWK + 30 + r]
+            k1 = tf[i, OWK + 40 + r]
+            k2 = tf[i, OWK + 50 + r]
             for q in range(r, N_STATE):
-                v = tf[i, OP + 10 * (r) + (q)] - 0.5 * (tf[i, OWK + 30 + 3 * r + 0] * tf[i, OWK + 3 * (q) + 0] + tf[i, OWK + 30 + 3 * r + 1] * tf[i, OWK + 3 * (q) + 1]
-                                     + tf[i, OWK + 30 + 3 * r + 2] * tf[i, OWK + 3 * (q) + 2] + tf[i, OWK + 30 + 3 * q + 0] * tf[i, OWK + 3 * (r) + 0]
-                                     + tf[i, OWK + 30 + 3 * q + 1] * tf[i, OWK + 3 * (r) + 1] + tf[i, OWK + 30 + 3 * q + 2] * tf[i, OWK + 3 * (r) + 2])
-                tf[i, OP + 10 * (r) + (q)] = v
-                tf[i, OP + 10 * (q) + (r)] = v
+                v = tf[i, OP + 10 * r + q] - (k0 * tf[i, OWK + q] + k1 * tf[i, OWK + 10 + q]
+                                              + k2 * tf[i, OWK + 20 + q])
+                tf[i, OP + 10 * r + q] = v
+                tf[i, OP + 10 * q + r] = v
     if tf[i, IX_L1] < lam_min:
         tf[i, IX_L1] = lam_min
     elif tf[i, IX_L1] > lam_max:
@@ -282,7 +297,7 @@ def _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1
     C[1, IX_X], C[1, IX_Y], C[1, IX_L1], C[1, IX_L2], C[1, IX_TH] = c1x, c1y, c1l1, c1l2, c1t
     C[1, IX_DX], C[1, IX_DY] = c1dx, c1dy
     C[2, IX_L1], C[2, IX_L2] = c2l1, c2l2
-    K = tf[i, OWK + 30:OWK + 60].copy().reshape(N_STATE, 3)
+    K = tf[i, OWK + 30:OWK + 60].copy().reshape(3, N_STATE).T.copy()
     P = tf[i, OP:OP + 100].copy().reshape(N_STATE, N_STATE)
     A = np.eye(N_STATE) - K @ C
     Pn = A @ P @ A.T

@@ -38,12 +38,13 @@ from aemot_core.ekf import (
 )
 from aemot_core.outputs import PATCH_SIZE
 from aemot_core.tracks import (
-    F_DTMEAN, F_ER, F_GA, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
-    I_PRV, I_PTAU, I_RCOUNT, I_REQSEQ, I_RHEAD, I_STATUS, I_TCREATED, I_TID, I_TLAST, I_VCOUNT,
+    F_DTMEAN, F_ER, F_GA, F_S1, F_S2, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
+    I_PRV, I_CROWDED, I_PTAU, I_RCOUNT, I_REQSEQ, I_RHEAD, I_STATUS, I_TCREATED, I_TID, I_TLAST, I_VCOUNT,
     I_VHEAD, COARSE, OPATCH, ORING, OV, SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS,
     SC_EVENT_INDEX, SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID,
     SC_NEXT_SAMPLE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
-    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE,
+    SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, SC_MIN_DEADLINE,
+    SC_NEXT_CROWD, SC_COASTED,
 )
 
 # status codes (TrackStatus)
@@ -149,6 +150,9 @@ class KParams(NamedTuple):
     rule_buffered: bool
     rule_verdict_events: int
     classifier_and_rule: bool
+    coast: int
+    crowd_us: int
+    coast_max_s: float
 
 
 PI_WIDTH = 0
@@ -188,7 +192,9 @@ PI_RECORD_ASSIGN = 33
 PI_RULE_BUFFERED = 34
 PI_RULE_VERDICT_EVENTS = 35
 PI_CLASSIFIER_AND_RULE = 36
-N_PI = 37
+PI_COAST = 37
+PI_CROWD_US = 38
+N_PI = 39
 
 PF_ALPHA_S = 0
 PF_DET_THR = 1
@@ -217,7 +223,8 @@ PF_PATCH_ALPHA = 23
 PF_RULE_PVAR = 24
 PF_RULE_LAM = 25
 PF_RULE_SPEED = 26
-N_PF = 27
+PF_COAST_MAX_S = 27
+N_PF = 28
 
 
 # extra entries after the KParams fields
@@ -239,8 +246,8 @@ def pack_params(prm: KParams, p0, qdiag, g_free: int, g_live: int, mcx: int, mcy
     return pi, pf
 
 
-_PI_FIELDS = ('width', 'height', 'det_enabled', 'half', 'cadence', 'min_active', 'min_contrib', 'sae_pol', 'max_tracks', 'init_flow_vel', 'ring_len', 'vel_mode', 'aligned_after', 'g_consistent', 'joseph', 'gate_euclid', 'mahal_sq', 'young_events', 'refresh_mode', 'cell_px', 'ncx', 'ncy', 'max_matches', 'eval_us', 'min_ev_to', 'rule_mode', 'patch_events', 'buf_size', 'reject_majority', 'patch_per_event', 'rule_min_ev', 'emit_patches', 'sample_us', 'record_assign', 'rule_buffered', 'rule_verdict_events', 'classifier_and_rule')
-_PF_FIELDS = ('alpha_s', 'det_thr', 'min_aniso', 'init_speed', 'lam_init', 'lam_min', 'lam_max', 'q_vel_aligned', 'aligned_ratio', 'gate_thr', 'cand_thr', 'young_r', 'euc_min_r', 'euc_alpha', 'pregate', 'margin', 'valid_to_us', 'cand_to_us', 'valid_rate_f', 'cand_rate_f', 'max_ratio', 'dt_w', 'vthr', 'patch_alpha', 'rule_pvar', 'rule_lam', 'rule_speed')
+_PI_FIELDS = ('width', 'height', 'det_enabled', 'half', 'cadence', 'min_active', 'min_contrib', 'sae_pol', 'max_tracks', 'init_flow_vel', 'ring_len', 'vel_mode', 'aligned_after', 'g_consistent', 'joseph', 'gate_euclid', 'mahal_sq', 'young_events', 'refresh_mode', 'cell_px', 'ncx', 'ncy', 'max_matches', 'eval_us', 'min_ev_to', 'rule_mode', 'patch_events', 'buf_size', 'reject_majority', 'patch_per_event', 'rule_min_ev', 'emit_patches', 'sample_us', 'record_assign', 'rule_buffered', 'rule_verdict_events', 'classifier_and_rule', 'coast', 'crowd_us')
+_PF_FIELDS = ('alpha_s', 'det_thr', 'min_aniso', 'init_speed', 'lam_init', 'lam_min', 'lam_max', 'q_vel_aligned', 'aligned_ratio', 'gate_thr', 'cand_thr', 'young_r', 'euc_min_r', 'euc_alpha', 'pregate', 'margin', 'valid_to_us', 'cand_to_us', 'valid_rate_f', 'cand_rate_f', 'max_ratio', 'dt_w', 'vthr', 'patch_alpha', 'rule_pvar', 'rule_lam', 'rule_speed', 'coast_max_s')
 
 
 # Helpers take the three track arrays (ti, tf, grid) and the two parameter arrays (pi, pf):
@@ -380,6 +387,7 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     ti[i, I_LIVEPOS] = n
     sc[SC_N_LIVE] = n + 1
     sc[SC_CREATED] += 1
+    _note_deadline(ti, tf, sc, pi, pf, i)
     _life_row(life, counts, t, tid, K_CREATE, reason, ex, ey, 0)
     return i
 
@@ -411,6 +419,7 @@ def _promote(ti, tf, grid, sc, pi, pf, i, t, reason, life, counts):
     ti[i, I_STATUS] = VALID
     sc[SC_PROMOTED] += 1
     _refresh_gate(ti, tf, grid, pi, pf, i)
+    _note_deadline(ti, tf, sc, pi, pf, i)
     _life_row(life, counts, t, ti[i, I_TID], K_PROMOTE, reason, tf[i, IX_X], tf[i, IX_Y],
               ti[i, I_NEV])
 
@@ -486,14 +495,107 @@ def _timeout_check(ti, tf, pi, pf, i, t_now):
     return 0
 
 
+NO_DEADLINE = 1 << 62
+
+
+@njit(cache=True)
+def _deadline(ti, tf, pi, pf, i):
+    """Latest evaluation time (µs) at which :func:`_timeout_check` cannot yet fire for slot ``i``.
+
+    A timeout fires when ``t_now - t_last > thr`` for an integer gap and a real threshold, i.e.
+    exactly when ``t_now > t_last + floor(thr)``. ``NO_DEADLINE`` when no rule applies.
+    """
+    n = ti[i, I_NEV]
+    dtm_us = tf[i, F_DTMEAN] * 1e6
+    thr = np.inf
+    if ti[i, I_STATUS] == VALID:
+        if n > pi[PI_MIN_EV_TO]:
+            thr = pf[PF_VALID_TO_US]
+            if dtm_us > 0.0 and pf[PF_VALID_RATE_F] * dtm_us < thr:
+                thr = pf[PF_VALID_RATE_F] * dtm_us
+    else:
+        thr = pf[PF_CAND_TO_US]
+        if not pi[PI_RULE_MODE] and n > pi[PI_MIN_EV_TO] and dtm_us > 0.0 and \
+                pf[PF_CAND_RATE_F] * dtm_us < thr:
+            thr = pf[PF_CAND_RATE_F] * dtm_us
+    if not (thr < 1e18):
+        return NO_DEADLINE
+    return ti[i, I_TLAST] + int(math.floor(thr))
+
+
+@njit(cache=True)
+def _note_deadline(ti, tf, sc, pi, pf, i):
+    """Lower the stream's evaluation bound to slot ``i``'s deadline after its state changed."""
+    d = _deadline(ti, tf, pi, pf, i)
+    if d < sc[SC_MIN_DEADLINE]:
+        sc[SC_MIN_DEADLINE] = d
+
+
 @njit(cache=True)
 def _evaluate(ti, tf, grid, sc, pi, pf, t_now, life, counts):
+    """Timeout checks at tick ``t_now``; also recomputes the bound ``sc[SC_MIN_DEADLINE]``."""
     glive = pi[PI_G_LIVE]
+    lo = NO_DEADLINE
     for k in range(sc[SC_N_LIVE] - 1, -1, -1):
         i = grid[glive + k]
         reason = _timeout_check(ti, tf, pi, pf, i, t_now)
         if reason != 0:
             _delete(ti, tf, grid, sc, pi, i, t_now, reason, life, counts)
+        else:
+            d = _deadline(ti, tf, pi, pf, i)
+            if d < lo:
+                lo = d
+    sc[SC_MIN_DEADLINE] = lo
+
+
+@njit(cache=True)
+def _crowding(ti, tf, grid, sc, pi, pf):
+    """Flag the valid tracks whose gate overlaps another valid track's gate (``I_CROWDED``).
+
+    Gates are compared by their bounding circles (``F_GR``, radius including the polarity
+    offset); a pair is flagged only if it would separate within ``coast_max_s`` at its
+    relative speed, and (``coast`` = 2) only while the two approach each other. Pairwise
+    over the valid tracks, so independent of the spatial grid.
+    """
+    glive = pi[PI_G_LIVE]
+    n = sc[SC_N_LIVE]
+    nv = 0
+    for k in range(n):
+        i = grid[glive + k]
+        ti[i, I_CROWDED] = 0
+        if ti[i, I_STATUS] == VALID:
+            nv += 1
+    if nv < 2:
+        return
+    sl = np.empty(nv, np.int64)
+    g = np.empty((nv, 5))
+    m = 0
+    for k in range(n):
+        i = grid[glive + k]
+        if ti[i, I_STATUS] == VALID:
+            sl[m] = i
+            g[m, 0] = tf[i, IX_X]
+            g[m, 1] = tf[i, IX_Y]
+            g[m, 2] = tf[i, F_GR]
+            g[m, 3] = tf[i, IX_VX]
+            g[m, 4] = tf[i, IX_VY]
+            m += 1
+    tmax = pf[PF_COAST_MAX_S]
+    for a in range(nv):
+        xa = g[a, 0]
+        ya = g[a, 1]
+        ra = g[a, 2]
+        for b in range(a + 1, nv):
+            dx = xa - g[b, 0]
+            dy = ya - g[b, 1]
+            r = ra + g[b, 2]
+            if dx * dx + dy * dy < r * r:
+                wx = g[a, 3] - g[b, 3]
+                wy = g[a, 4] - g[b, 4]
+                if 4.0 * r * r < tmax * tmax * (wx * wx + wy * wy) and \
+                        (pi[PI_COAST] == 1 or dx * wx + dy * wy < 0.0):
+                    ti[sl[a], I_CROWDED] = 1
+                    ti[sl[b], I_CROWDED] = 1
 
 
 @njit(cache=True)
@@ -607,27 +709,47 @@ def _predict(ti, tf, pi, pf, i, t):
 
 @njit(cache=True)
 def _update(ti, tf, pi, pf, i, ex, ey, sigma):
-    """EKF update of slot ``i`` with one event, then push it into the ring buffer."""
+    """EKF update of slot ``i`` with one event, then push it into the ring buffer.
+
+    The G pseudo-measurement sums the body-frame squared residuals of the newest
+    ``min(count, L - 1)`` ring entries; ``F_S1``/``F_S2`` hold that sum, kept up to date as
+    entries come and go and recomputed exactly from the ring whenever the head wraps (so
+    rounding cannot accumulate).
+    """
     L = pi[PI_RING_LEN]
     cnt = ti[i, I_RCOUNT]
     n_old = cnt if cnt < L - 1 else L - 1
-    s1 = 0.0
-    s2 = 0.0
-    h = ti[i, I_RHEAD]
-    pos = h
-    for _ in range(n_old):
-        pos = pos - 1 if pos > 0 else L - 1
-        s1 += tf[i, ORING + 2 * pos]
-        s2 += tf[i, ORING + 2 * pos + 1]
-    u1sq, u2sq = update_row(tf, i, ex, ey, sigma, s1, s2, n_old, pi[PI_G_CONSISTENT] != 0,
-                            pi[PI_JOSEPH] != 0, pf[PF_LAM_MIN], pf[PF_LAM_MAX])
+    u1sq, u2sq = update_row(tf, i, ex, ey, sigma, tf[i, F_S1], tf[i, F_S2], n_old,
+                            pi[PI_G_CONSISTENT] != 0, pi[PI_JOSEPH] != 0, pf[PF_LAM_MIN],
+                            pf[PF_LAM_MAX])
     if u1sq < 0.0:
         return  # singular innovation covariance: no update (the predict already happened)
+    h = ti[i, I_RHEAD]
+    if cnt >= L - 1:
+        # the oldest entry of the summed window leaves it (it is still in the ring at h - L + 1)
+        o = h + 1 if h + 1 < L else 0
+        tf[i, F_S1] -= tf[i, ORING + 2 * o]
+        tf[i, F_S2] -= tf[i, ORING + 2 * o + 1]
     tf[i, ORING + 2 * h] = u1sq
     tf[i, ORING + 2 * h + 1] = u2sq
-    ti[i, I_RHEAD] = h + 1 if h + 1 < L else 0
+    tf[i, F_S1] += u1sq
+    tf[i, F_S2] += u2sq
+    h = h + 1 if h + 1 < L else 0
+    ti[i, I_RHEAD] = h
     if cnt < L:
         ti[i, I_RCOUNT] = cnt + 1
+    if h == 0:
+        n = ti[i, I_RCOUNT]
+        n = n if n < L - 1 else L - 1
+        s1 = 0.0
+        s2 = 0.0
+        pos = 0
+        for _ in range(n):
+            pos = pos - 1 if pos > 0 else L - 1
+            s1 += tf[i, ORING + 2 * pos]
+            s2 += tf[i, ORING + 2 * pos + 1]
+        tf[i, F_S1] = s1
+        tf[i, F_S2] = s2
 
 
 @njit(cache=True)
@@ -740,6 +862,8 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
     sample_us = pi[PI_SAMPLE_US]
     eval_us = pi[PI_EVAL_US]
     record = pi[PI_RECORD_ASSIGN] != 0
+    coast = pi[PI_COAST] != 0
+    crowd_us = pi[PI_CROWD_US]
     counts[3] = STOP_DONE
     k = start
     while k < stop:
@@ -747,16 +871,23 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
         if sc[SC_STARTED] == 0:
             sc[SC_NEXT_SAMPLE] = (t // sample_us + 1) * sample_us
             sc[SC_NEXT_EVAL] = (t // eval_us + 1) * eval_us
+            sc[SC_NEXT_CROWD] = (t // crowd_us + 1) * crowd_us
             sc[SC_STARTED] = 1
+        # crowding tick (coasting through crossings); flags only, no output rows
+        if coast and sc[SC_NEXT_CROWD] <= t:
+            _crowding(ti, tf, grid, sc, pi, pf)
+            sc[SC_NEXT_CROWD] = (t // crowd_us + 1) * crowd_us
         # 1. ticks due before this event, in time order (evaluation first on a tie)
         while sc[SC_NEXT_EVAL] <= t or sc[SC_NEXT_SAMPLE] <= t:
             ne = sc[SC_NEXT_EVAL]
             ns = sc[SC_NEXT_SAMPLE]
             if ne <= t and ne <= ns:
-                if cap_l - counts[C_LIFE] < sc[SC_N_LIVE] + 8:
-                    counts[3] = STOP_LIFE_FULL
-                    return k
-                _evaluate(ti, tf, grid, sc, pi, pf, ne, life, counts)
+                if ne > sc[SC_MIN_DEADLINE]:
+                    # some track may time out at this tick: check them all
+                    if cap_l - counts[C_LIFE] < sc[SC_N_LIVE] + 8:
+                        counts[3] = STOP_LIFE_FULL
+                        return k
+                    _evaluate(ti, tf, grid, sc, pi, pf, ne, life, counts)
                 if sc[SC_N_LIVE] == 0:
                     sc[SC_NEXT_EVAL] = (t // eval_us + 1) * eval_us
                 else:
@@ -906,11 +1037,16 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                     continue
                 _predict(ti, tf, pi, pf, i, t)
                 if single:
-                    _update(ti, tf, pi, pf, i, ex, ey, sig)
+                    if coast and ti[i, I_CROWDED] != 0 and ti[i, I_STATUS] == VALID:
+                        sc[SC_COASTED] += 1
+                    else:
+                        _update(ti, tf, pi, pf, i, ex, ey, sig)
                 act = _touch(ti, tf, grid, pi, pf, i, ex, ey, sig, t)
                 if act > 0:
                     _delete(ti, tf, grid, sc, pi, i, t, act, life, counts)
-                elif act == -1:
+                    continue
+                _note_deadline(ti, tf, sc, pi, pf, i)
+                if act == -1:
                     _promote(ti, tf, grid, sc, pi, pf, i, t, R_RULE_ACCEPT, life, counts)
                 else:
                     if act == -2 or act == -4:

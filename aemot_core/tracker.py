@@ -28,7 +28,7 @@ from aemot_core.outputs import (
 )
 from aemot_core.tracks import (
     SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS, SC_EVENT_INDEX, SC_LAST_T,
-    SC_N_LIVE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
+    SC_COASTED, SC_N_LIVE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
     SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, COARSE, grid_shape, make_scalars, make_track_bank,
 )
 from aemot_core.validate import DropCounts, EventColumns, check_events
@@ -87,6 +87,9 @@ class TrackUpdates:
         )
 
 
+_COAST = {'off': 0, 'overlap': 1, 'converging': 2}
+
+
 def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, np.ndarray]:
     """Unpack a config into the driver's scalar parameters and its (2, 10) vector array."""
     d, f, a, m, v, o = (cfg.detector, cfg.filter, cfg.association, cfg.management,
@@ -131,6 +134,8 @@ def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, 
         rule_buffered=v.rule_promotion == "buffered",
         rule_verdict_events=int(v.rule_verdict_events),
         classifier_and_rule=bool(v.classifier_and_rule),
+        coast=_COAST[a.coast_crowded], crowd_us=int(a.crowding_check_us),
+        coast_max_s=float(a.coast_max_ms * 1e-3),
     )
     vecs = np.array([
         [f.var_pos_px2, f.var_pos_px2, f.var_vel_px2_per_s2, f.var_vel_px2_per_s2,
@@ -233,6 +238,7 @@ class Tracker:
             "verdicts_stale": int(sc[SC_VERDICTS_STALE]),
             "updates": int(sc[SC_UPDATES]),
             "predict_only_events": int(sc[SC_PREDICT_ONLY]),
+            "coasted_events": int(sc[SC_COASTED]),
             "unassociated": int(sc[SC_UNASSOCIATED]),
             "detection_attempts": int(sc[SC_DETECT_ATTEMPTS]),
         }

@@ -38,6 +38,9 @@ SC_PREDICT_ONLY = 15
 SC_UNASSOCIATED = 16
 SC_VERDICTS = 17
 SC_VERDICTS_STALE = 18
+SC_MIN_DEADLINE = 19  # µs, no timeout can fire at an evaluation tick <= this (a lower bound)
+SC_NEXT_CROWD = 20    # µs, next crowding tick
+SC_COASTED = 21       # events given predict-only to a crowded valid track
 SC_DEL_BASE = 32  # + Reason value
 SC_SIZE = 64
 
@@ -60,7 +63,8 @@ I_CELL = 13      # grid cell, -1 = not in the grid
 I_NXT = 14       # next slot in the cell list
 I_PRV = 15       # previous slot in the cell list
 I_LIVEPOS = 16   # position in the live list
-N_TI = 17
+I_CROWDED = 17   # valid track whose gate overlapped another valid gate at the last crowding tick
+N_TI = 18
 
 # columns of the per-track float64 table ``tf`` (one row per track): the EKF row of
 # :mod:`aemot_core.ekf` (state, covariance, scratch) followed by the track's other floats.
@@ -70,7 +74,11 @@ F_GB = ROW_LEN + 2       # M12
 F_GC = ROW_LEN + 3       # M22
 F_GR = ROW_LEN + 4       # px, bounding radius of the gate + |Δ|
 F_ER = ROW_LEN + 5       # px, dynamic Euclidean radius (gate = 'euclidean')
-OPATCH = ROW_LEN + 6     # intensity patch J, 28 x 28 row-major
+F_S1 = ROW_LEN + 6       # px², Σ u_j1² over the ring entries the next update's G uses
+F_S2 = ROW_LEN + 7       # px², Σ u_j2² (running sums, recomputed exactly at every wrap)
+F_SPARE1 = ROW_LEN + 8
+F_SPARE2 = ROW_LEN + 9
+OPATCH = ROW_LEN + 10    # intensity patch J, 28 x 28 row-major
 ORING = OPATCH + PATCH_SIZE * PATCH_SIZE   # ring buffer: (u1², u2²) pairs
 N_TF_FIXED = ORING
 

@@ -72,6 +72,8 @@ def main() -> None:
                           "recall": round(p["recall"]["mean"], 3),
                           "false": round(p["false_tracks"]["mean"], 1),
                           "true": round(p["true_tracks"]["mean"], 1),
+                          "idf1": round(res["mot"]["idf1"], 3) if "mot" in res else None,
+                          "id_switches": res["mot"].get("num_switches") if "mot" in res else None,
                           "Mev_s_cpu": round(len(ev) / cpu / 1e6, 2),
                           "created": tr.stats["created"]}), flush=True)
 

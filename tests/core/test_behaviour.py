@@ -113,7 +113,7 @@ def test_noise_alone_no_valid_track_classifier_mode(classifier):
         assert st["deleted_by_reason"].get("classifier_reject", 0) >= 1
 
 
-def _crossing(speed, half_angle, seed, form="inverse"):
+def _crossing(speed, half_angle, seed, form="inverse", coast="off"):
     """Two blobs meeting at the sensor centre, paths at ±half_angle below the horizontal; return
     the nearest valid track id of each blob 25 px before and 25 px after the crossing."""
     ca, sa = math.cos(half_angle), math.sin(half_angle)
@@ -125,7 +125,8 @@ def _crossing(speed, half_angle, seed, form="inverse"):
              theta=math.pi - half_angle, t_end_us=T)
     ev, _ = scene([A, B], 0.0, T, W, H, seed=seed)
     tr = Tracker(make_config(validation={"mode": "rule"},
-                             association={"mahalanobis_form": form}), W, H)
+                             association={"mahalanobis_form": form,
+                                          "coast_crowded": coast}), W, H)
     valid = tr.process(ev).samples
     valid = valid[valid["status"] == TrackStatus.VALID]
 
@@ -158,13 +159,38 @@ def test_fast_crossing_keeps_identities(form, seed):
     "400 px/s, any gate form / clock refresh / velocity noise): while the gates overlap, a "
     "blob's events inside both gates are predict-only but its events on the far side update "
     "its track alone, so each track is pulled away from the other, stalls, and then captures "
-    "the other blob after the crossing. See the test report."))
+    "the other blob after the crossing. With the default coast_crowded='off'; the option "
+    "fixes it (test below) but costs identity switches on the simulated swarm."))
 @pytest.mark.parametrize("form", ["inverse", "inverse_squared"])
 def test_moderate_crossing_keeps_identities(form):
     """X crossing at 400 px/s, 90° between the paths (a bee-like speed)."""
     before, after = _crossing(400.0, math.pi / 4, 0, form)
     assert before[0] != before[1]
     assert after == before
+
+
+@pytest.mark.parametrize("coast,speed,angle,seed", [
+    ("converging", 400.0, math.pi / 4, 0), ("converging", 400.0, math.pi / 4, 3),
+    ("overlap", 250.0, math.pi / 4, 1), ("converging", 800.0, math.pi / 6, 2)])
+def test_slow_crossing_keeps_identities_with_coasting(coast, speed, angle, seed):
+    """With ``association.coast_crowded`` a valid track whose gate overlaps another valid
+    gate coasts (predict-only) through the crossing: identities survive slow X crossings."""
+    before, after = _crossing(speed, angle, seed, coast=coast)
+    assert before[0] != before[1]
+    assert after == before
+
+
+def test_coasting_flags_only_approaching_pairs():
+    """Two blobs side by side at the same velocity are never coasted (relative speed 0), so
+    both keep updating and stay tracked; the 'converging' mode coasts nothing here either."""
+    A = Blob(x0=40, y0=70, vx=400.0, vy=0.0, theta=0.0, t_end_us=250_000)
+    B = Blob(x0=40, y0=82, vx=400.0, vy=0.0, theta=0.0, t_end_us=250_000)
+    ev, _ = scene([A, B], 0.0, 250_000, W, H, seed=5)
+    for coast in ("overlap", "converging"):
+        tr = Tracker(make_config(validation={"mode": "rule"},
+                                 association={"coast_crowded": coast}), W, H)
+        tr.process(ev)
+        assert tr.stats["coasted_events"] == 0
 
 
 @pytest.mark.parametrize("edge", ["right", "top", "left"])
