@@ -15,6 +15,13 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 _HERE = Path(__file__).parent
+
+#: numba options of every per-event kernel. ``_nrt=False`` compiles without numba's reference
+#: counting: otherwise every call of a helper that is not inlined increments and decrements
+#: the reference count of each array argument with an atomic call (``NRT_incref`` /
+#: ``NRT_decref``), which measured 40 % of the tracker's time (perf on the issue-2 scene).
+#: The kernels therefore never allocate: scratch arrays are passed in by the caller.
+KERNEL = dict(cache=True, _nrt=False)
 _SOURCES = ("ekf.py", "detector.py", "kernel.py", "tracks.py", "outputs.py", "_jitcache.py")
 _done = False
 

@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from aemot_core import _jitcache
+from aemot_core._jitcache import KERNEL
 
 _jitcache.check()
 
@@ -45,7 +46,7 @@ def make_detector_maps(width: int, height: int) -> DetectorMaps:
     )
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def principal_direction(mxx, mxy, myy):
     """Unit principal eigenvector of [[mxx, mxy], [mxy, myy]] with the paper's sign convention.
 
@@ -68,7 +69,7 @@ def principal_direction(mxx, mxy, myy):
     return vx, vy, aniso
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def sae_flow_direction(sae_t, sae_init, x, y, t_us, half, alpha_s, min_contrib):
     """Fit the flow direction at pixel (x, y) from its SAE window.
 
@@ -100,7 +101,7 @@ def sae_flow_direction(sae_t, sae_init, x, y, t_us, half, alpha_s, min_contrib):
     return True, vx, vy, aniso
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def detection_score(sae_t, flow, flow_set, x, y, t_us, half, alpha_s, min_active, vx, vy):
     """Alignment |⟨v, V̄⟩| of the event direction with its neighbourhood's dominant direction.
 
@@ -131,7 +132,7 @@ def detection_score(sae_t, flow, flow_set, x, y, t_us, half, alpha_s, min_active
     return True, abs(vx * bx + vy * by)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def detector_event(maps_t, maps_init, maps_flow, maps_set, x, y, t_us, half, alpha_s,
                    min_contrib, min_active, threshold, min_aniso):
     """Run direction estimation and the criterion at one (already SAE-written) event.

@@ -26,8 +26,8 @@ Pseudo-measurements (evaluated at the predicted state):
   whose residuals ẽ_j and orientations θ_j are frozen at their own time (so the ring stores
   the body-frame squared residuals u_j1², u_j2² and only λ is current); target 2n, variance 4n.
 
-All functions are ``@njit`` kernels over one track's slices; they allocate nothing but small
-scratch arrays and never raise.
+The kernels work on one track's row in place, allocate nothing (they are compiled without
+numba's reference counting, see ``_jitcache.KERNEL``) and never raise.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 
 from aemot_core import _jitcache
+from aemot_core._jitcache import KERNEL
 
 _jitcache.check()
 
@@ -47,15 +48,16 @@ N_STATE = 10
 # layout of a track row (float64): state, covariance, scratch
 OX = 0
 OP = 10          # covariance, row-major 10 x 10
-OWK = 110        # scratch: P Cᵀ (30, by column), K (30, by column), diagnostics (3)
-ROW_LEN = 173
+OWK = 110        # scratch: P Cᵀ (30, by column), K (30, by column), diagnostics (3),
+                 # then a 10 x 10 temporary of the Joseph form at OWK + 63
+ROW_LEN = 273
 
 VEL_ISOTROPIC = 0
 VEL_ALIGNED_REFERENCE = 1
 VEL_ALIGNED_PROJECTOR = 2
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio):
     """Propagate one track row (state ``[0:10]``, covariance ``[OP:OP+100]``) by ``dt_s``, in place.
 
@@ -115,7 +117,7 @@ def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio
     return dt_s
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
                lam_min, lam_max):
     """Fuse one event into one track row (H and G pseudo-measurements), in place.
@@ -287,31 +289,54 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
     return u1 * u1, u2 * u2
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2, c1t, c1dx,
                 c1dy, c2l1, c2l2, rg):
-    """P <- (I - K C) P (I - K C)ᵀ + K R Kᵀ (Joseph form, numerically safer), on a row."""
-    C = np.zeros((3, N_STATE))
-    C[0, IX_X], C[0, IX_Y], C[0, IX_L1], C[0, IX_L2], C[0, IX_TH] = c0x, c0y, c0l1, c0l2, c0t
-    C[0, IX_DX], C[0, IX_DY] = c0dx, c0dy
-    C[1, IX_X], C[1, IX_Y], C[1, IX_L1], C[1, IX_L2], C[1, IX_TH] = c1x, c1y, c1l1, c1l2, c1t
-    C[1, IX_DX], C[1, IX_DY] = c1dx, c1dy
-    C[2, IX_L1], C[2, IX_L2] = c2l1, c2l2
-    K = tf[i, OWK + 30:OWK + 60].copy().reshape(3, N_STATE).T.copy()
-    P = tf[i, OP:OP + 100].copy().reshape(N_STATE, N_STATE)
-    A = np.eye(N_STATE) - K @ C
-    Pn = A @ P @ A.T
+    """P <- (I - K C) P (I - K C)ᵀ + K R Kᵀ (Joseph form, numerically safer), on a row.
+
+    Uses the scratch of the row (P Cᵀ and K by column at ``OWK``, ``OWK + 30``; a 10 x 10
+    temporary at ``OWK + 63``); allocates nothing. R = diag(1, 1, rg).
+    """
+    M = OWK + 63
+    # M = (I - K C) P = P - K (P Cᵀ)ᵀ
     for r in range(N_STATE):
+        k0 = tf[i, OWK + 30 + r]
+        k1 = tf[i, OWK + 40 + r]
+        k2 = tf[i, OWK + 50 + r]
         for q in range(N_STATE):
-            Pn[r, q] += K[r, 0] * K[q, 0] + K[r, 1] * K[q, 1] + K[r, 2] * K[q, 2] * rg
+            tf[i, M + 10 * r + q] = tf[i, OP + 10 * r + q] - (
+                k0 * tf[i, OWK + q] + k1 * tf[i, OWK + 10 + q] + k2 * tf[i, OWK + 20 + q])
+    # M Cᵀ, overwriting P Cᵀ (no longer needed)
+    for r in range(N_STATE):
+        mx = tf[i, M + 10 * r + IX_X]
+        my = tf[i, M + 10 * r + IX_Y]
+        ml1 = tf[i, M + 10 * r + IX_L1]
+        ml2 = tf[i, M + 10 * r + IX_L2]
+        mt = tf[i, M + 10 * r + IX_TH]
+        mdx = tf[i, M + 10 * r + IX_DX]
+        mdy = tf[i, M + 10 * r + IX_DY]
+        tf[i, OWK + r] = (mx * c0x + my * c0y + ml1 * c0l1 + ml2 * c0l2 + mt * c0t
+                          + mdx * c0dx + mdy * c0dy)
+        tf[i, OWK + 10 + r] = (mx * c1x + my * c1y + ml1 * c1l1 + ml2 * c1l2 + mt * c1t
+                               + mdx * c1dx + mdy * c1dy)
+        tf[i, OWK + 20 + r] = ml1 * c2l1 + ml2 * c2l2
+    # P = M (I - K C)ᵀ + K R Kᵀ, symmetrised
     for r in range(N_STATE):
         for q in range(r, N_STATE):
-            v = 0.5 * (Pn[r, q] + Pn[q, r])
+            a = 0.0
+            b = 0.0
+            for c in range(3):
+                rc = rg if c == 2 else 1.0
+                kr = tf[i, OWK + 30 + 10 * c + r]
+                kq = tf[i, OWK + 30 + 10 * c + q]
+                a += -tf[i, OWK + 10 * c + r] * kq + kr * rc * kq
+                b += -tf[i, OWK + 10 * c + q] * kr + kq * rc * kr
+            v = 0.5 * ((tf[i, M + 10 * r + q] + a) + (tf[i, M + 10 * q + r] + b))
             tf[i, OP + 10 * r + q] = v
             tf[i, OP + 10 * q + r] = v
 
 
-@njit(cache=True)
+@njit(cache=True)  # allocates: not a kernel
 def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
     """:func:`predict_row` on separate ``x`` (10,) and ``P`` (10, 10) arrays, in place."""
     tf = np.empty((1, ROW_LEN))
@@ -323,7 +348,7 @@ def ekf_predict(x, P, dt_s, qdiag, vel_mode, q_vel_aligned, aligned_ratio):
     return dt
 
 
-@njit(cache=True)
+@njit(cache=True)  # allocates: not a kernel
 def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, lam_min, lam_max,
                work):
     """:func:`update_row` on separate ``x`` (10,) and ``P`` (10, 10) arrays, in place.
@@ -345,7 +370,7 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, l
     return u1sq, u2sq
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def canonical_shape(l1, l2, th):
     """Return ``(major, minor, theta)`` with major >= minor and theta in [0, pi)."""
     if l1 < l2:

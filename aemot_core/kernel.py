@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from aemot_core import _jitcache
+from aemot_core._jitcache import KERNEL
 
 _jitcache.check()
 
@@ -44,7 +45,7 @@ from aemot_core.tracks import (
     SC_EVENT_INDEX, SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID,
     SC_NEXT_SAMPLE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
     SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, SC_MIN_DEADLINE,
-    SC_NEXT_CROWD, SC_COASTED,
+    SC_NEXT_CROWD, SC_COASTED, SC_N_COARSE, SC_N_OVERFLOW,
 )
 
 # status codes (TrackStatus)
@@ -255,11 +256,32 @@ _PF_FIELDS = ('alpha_s', 'det_thr', 'min_aniso', 'init_speed', 'lam_init', 'lam_
 
 # ----------------------------------------------------------------------------- grid / live list
 
-@njit(cache=True)
-def _grid_remove(ti, grid, i):
+@njit(**KERNEL)
+def _grid_kind(pi, c):
+    """0 fine cell, 1 coarse cell, 2 overflow list."""
+    nfine = pi[PI_NCX] * pi[PI_NCY]
+    if c < nfine:
+        return 0
+    if c < nfine + pi[PI_MCX] * pi[PI_MCY]:
+        return 1
+    return 2
+
+
+@njit(**KERNEL)
+def _grid_count(sc, pi, c, d):
+    k = _grid_kind(pi, c)
+    if k == 1:
+        sc[SC_N_COARSE] += d
+    elif k == 2:
+        sc[SC_N_OVERFLOW] += d
+
+
+@njit(**KERNEL)
+def _grid_remove(ti, grid, sc, pi, i):
     c = ti[i, I_CELL]
     if c < 0:
         return
+    _grid_count(sc, pi, c, -1)
     p = ti[i, I_PRV]
     n = ti[i, I_NXT]
     if p >= 0:
@@ -273,8 +295,8 @@ def _grid_remove(ti, grid, i):
     ti[i, I_PRV] = -1
 
 
-@njit(cache=True)
-def _refresh_gate(ti, tf, grid, pi, pf, i):
+@njit(**KERNEL)
+def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     """Recompute the gate quadratic form, bounding radius and grid cell of slot ``i``."""
     l1 = tf[i, IX_L1]
     l2 = tf[i, IX_L2]
@@ -326,7 +348,8 @@ def _refresh_gate(ti, tf, grid, pi, pf, i):
             cc = COARSE * cell
             newc = nfine + int(py // cc) * mcx + int(px // cc)
     if newc != ti[i, I_CELL]:
-        _grid_remove(ti, grid, i)
+        _grid_remove(ti, grid, sc, pi, i)
+        _grid_count(sc, pi, newc, 1)
         h = grid[newc]
         ti[i, I_NXT] = h
         ti[i, I_PRV] = -1
@@ -338,7 +361,7 @@ def _refresh_gate(ti, tf, grid, pi, pf, i):
 
 # ----------------------------------------------------------------------------- lifecycle
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _life_row(life, counts, t, tid, kind, reason, x, y, n_ev):
     k = counts[C_LIFE]
     life[k].t_us = t
@@ -351,7 +374,7 @@ def _life_row(life, counts, t, tid, kind, reason, x, y, n_ev):
     counts[C_LIFE] = k + 1
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     nf = sc[SC_N_FREE]
     if nf <= 0:
@@ -381,7 +404,7 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     tf[i, IX_L2] = pf[PF_LAM_INIT]
     for a in range(10):
         tf[i, OP + 11 * a] = pf[PF_P0 + a]
-    _refresh_gate(ti, tf, grid, pi, pf, i)
+    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
     n = sc[SC_N_LIVE]
     grid[pi[PI_G_LIVE] + n] = i
     ti[i, I_LIVEPOS] = n
@@ -392,15 +415,16 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     return i
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _delete(ti, tf, grid, sc, pi, i, t, reason, life, counts):
-    _grid_remove(ti, grid, i)
+    _grid_remove(ti, grid, sc, pi, i)
+    # the live list stays in track-id order (creation appends the newest id): close the gap
     glive = pi[PI_G_LIVE]
     n = sc[SC_N_LIVE] - 1
-    pos = ti[i, I_LIVEPOS]
-    last = grid[glive + n]
-    grid[glive + pos] = last
-    ti[last, I_LIVEPOS] = pos
+    for pos in range(ti[i, I_LIVEPOS], n):
+        j = grid[glive + pos + 1]
+        grid[glive + pos] = j
+        ti[j, I_LIVEPOS] = pos
     grid[glive + n] = -1
     ti[i, I_LIVEPOS] = -1
     sc[SC_N_LIVE] = n
@@ -414,11 +438,11 @@ def _delete(ti, tf, grid, sc, pi, i, t, reason, life, counts):
               ti[i, I_NEV])
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _promote(ti, tf, grid, sc, pi, pf, i, t, reason, life, counts):
     ti[i, I_STATUS] = VALID
     sc[SC_PROMOTED] += 1
-    _refresh_gate(ti, tf, grid, pi, pf, i)
+    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
     _note_deadline(ti, tf, sc, pi, pf, i)
     _life_row(life, counts, t, ti[i, I_TID], K_PROMOTE, reason, tf[i, IX_X], tf[i, IX_Y],
               ti[i, I_NEV])
@@ -426,14 +450,14 @@ def _promote(ti, tf, grid, sc, pi, pf, i, t, reason, life, counts):
 
 # ----------------------------------------------------------------------------- patches
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _round_half_away(v):
     if v >= 0.0:
         return int(math.floor(v + 0.5))
     return -int(math.floor(-v + 0.5))
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _patch_read(ti, tf, pf, pi, i, out):
     """Write the decayed patch of slot ``i`` (as of its last event) into ``out`` (float32)."""
     t_ref = ti[i, I_TLAST]
@@ -452,7 +476,7 @@ def _patch_read(ti, tf, pf, pi, i, out):
 
 # ----------------------------------------------------------------------------- evaluation
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _state_check(tf, pi, pf, i):
     """Reason to delete slot ``i`` from its state alone, or 0."""
     for j in range(10):
@@ -474,7 +498,7 @@ def _state_check(tf, pi, pf, i):
     return 0
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _timeout_check(ti, tf, pi, pf, i, t_now):
     """Reason to delete slot ``i`` for inactivity at ``t_now``, or 0."""
     gap = float(t_now - ti[i, I_TLAST])
@@ -498,7 +522,7 @@ def _timeout_check(ti, tf, pi, pf, i, t_now):
 NO_DEADLINE = 1 << 62
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _deadline(ti, tf, pi, pf, i):
     """Latest evaluation time (µs) at which :func:`_timeout_check` cannot yet fire for slot ``i``.
 
@@ -523,7 +547,7 @@ def _deadline(ti, tf, pi, pf, i):
     return ti[i, I_TLAST] + int(math.floor(thr))
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _note_deadline(ti, tf, sc, pi, pf, i):
     """Lower the stream's evaluation bound to slot ``i``'s deadline after its state changed."""
     d = _deadline(ti, tf, pi, pf, i)
@@ -531,24 +555,26 @@ def _note_deadline(ti, tf, sc, pi, pf, i):
         sc[SC_MIN_DEADLINE] = d
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _evaluate(ti, tf, grid, sc, pi, pf, t_now, life, counts):
     """Timeout checks at tick ``t_now``; also recomputes the bound ``sc[SC_MIN_DEADLINE]``."""
     glive = pi[PI_G_LIVE]
     lo = NO_DEADLINE
-    for k in range(sc[SC_N_LIVE] - 1, -1, -1):
+    k = 0
+    while k < sc[SC_N_LIVE]:   # in track-id order; a deletion closes the gap at k
         i = grid[glive + k]
         reason = _timeout_check(ti, tf, pi, pf, i, t_now)
         if reason != 0:
             _delete(ti, tf, grid, sc, pi, i, t_now, reason, life, counts)
-        else:
-            d = _deadline(ti, tf, pi, pf, i)
-            if d < lo:
-                lo = d
+            continue
+        d = _deadline(ti, tf, pi, pf, i)
+        if d < lo:
+            lo = d
+        k += 1
     sc[SC_MIN_DEADLINE] = lo
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _crowding(ti, tf, grid, sc, pi, pf):
     """Flag the valid tracks whose gate overlaps another valid track's gate (``I_CROWDED``).
 
@@ -559,46 +585,33 @@ def _crowding(ti, tf, grid, sc, pi, pf):
     """
     glive = pi[PI_G_LIVE]
     n = sc[SC_N_LIVE]
-    nv = 0
     for k in range(n):
-        i = grid[glive + k]
-        ti[i, I_CROWDED] = 0
-        if ti[i, I_STATUS] == VALID:
-            nv += 1
-    if nv < 2:
-        return
-    sl = np.empty(nv, np.int64)
-    g = np.empty((nv, 5))
-    m = 0
-    for k in range(n):
-        i = grid[glive + k]
-        if ti[i, I_STATUS] == VALID:
-            sl[m] = i
-            g[m, 0] = tf[i, IX_X]
-            g[m, 1] = tf[i, IX_Y]
-            g[m, 2] = tf[i, F_GR]
-            g[m, 3] = tf[i, IX_VX]
-            g[m, 4] = tf[i, IX_VY]
-            m += 1
+        ti[grid[glive + k], I_CROWDED] = 0
     tmax = pf[PF_COAST_MAX_S]
-    for a in range(nv):
-        xa = g[a, 0]
-        ya = g[a, 1]
-        ra = g[a, 2]
-        for b in range(a + 1, nv):
-            dx = xa - g[b, 0]
-            dy = ya - g[b, 1]
-            r = ra + g[b, 2]
+    for ka in range(n):
+        ia = grid[glive + ka]
+        if ti[ia, I_STATUS] != VALID:
+            continue
+        xa = tf[ia, IX_X]
+        ya = tf[ia, IX_Y]
+        ra = tf[ia, F_GR]
+        for kb in range(ka + 1, n):
+            ib = grid[glive + kb]
+            if ti[ib, I_STATUS] != VALID:
+                continue
+            dx = xa - tf[ib, IX_X]
+            dy = ya - tf[ib, IX_Y]
+            r = ra + tf[ib, F_GR]
             if dx * dx + dy * dy < r * r:
-                wx = g[a, 3] - g[b, 3]
-                wy = g[a, 4] - g[b, 4]
+                wx = tf[ia, IX_VX] - tf[ib, IX_VX]
+                wy = tf[ia, IX_VY] - tf[ib, IX_VY]
                 if 4.0 * r * r < tmax * tmax * (wx * wx + wy * wy) and \
                         (pi[PI_COAST] == 1 or dx * wx + dy * wy < 0.0):
-                    ti[sl[a], I_CROWDED] = 1
-                    ti[sl[b], I_CROWDED] = 1
+                    ti[ia, I_CROWDED] = 1
+                    ti[ib, I_CROWDED] = 1
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def emit_samples(ti, tf, grid, sc, pi, t_tick, samples, counts):
     """Append one row per live track at ``t_tick`` to ``samples``."""
     glive = pi[PI_G_LIVE]
@@ -631,7 +644,7 @@ def emit_samples(ti, tf, grid, sc, pi, t_tick, samples, counts):
 
 # ----------------------------------------------------------------------------- verdicts
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, counts):
     """Push one verdict into a track's FIFO and apply the decision rules.
 
@@ -671,7 +684,7 @@ def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, 
     return 1
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
     """Apply many verdicts in order (slot lookup by track id over the live list)."""
     glive = pi[PI_G_LIVE]
@@ -688,7 +701,7 @@ def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
 
 # ----------------------------------------------------------------------------- per-track work
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _predict(ti, tf, pi, pf, i, t):
     """EKF prediction of slot ``i`` to time ``t`` (µs), with the mean-interval bookkeeping."""
     dt = (t - ti[i, I_TLAST]) * 1e-6
@@ -707,7 +720,7 @@ def _predict(ti, tf, pi, pf, i, t):
     predict_row(tf, i, dt, pf, PF_Q, vm, pf[PF_Q_VEL_ALIGNED], pf[PF_ALIGNED_RATIO])
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _update(ti, tf, pi, pf, i, ex, ey, sigma):
     """EKF update of slot ``i`` with one event, then push it into the ring buffer.
 
@@ -752,8 +765,8 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
         tf[i, F_S2] = s2
 
 
-@njit(cache=True)
-def _touch(ti, tf, grid, pi, pf, i, ex, ey, sigma, t):
+@njit(**KERNEL)
+def _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sigma, t):
     """Bookkeeping after a predict or predict+update of slot ``i`` with one event.
 
     Adds the event to the patch (centred on the post-filter position), counts it, refreshes
@@ -785,7 +798,7 @@ def _touch(ti, tf, grid, pi, pf, i, ex, ey, sigma, t):
     reason = _state_check(tf, pi, pf, i)
     if reason != 0:
         return reason
-    _refresh_gate(ti, tf, grid, pi, pf, i)
+    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
     buffered = pi[PI_RULE_BUFFERED] != 0
     if pi[PI_RULE_MODE] and not buffered and ti[i, I_STATUS] == CANDIDATE and \
             _rule_holds(ti, tf, pi, pf, i):
@@ -799,7 +812,7 @@ def _touch(ti, tf, grid, pi, pf, i, ex, ey, sigma, t):
     return -3 if rule_due else 0
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _rule_holds(ti, tf, pi, pf, i):
     """The paper's without-classifier test: small position covariance, small blob, speed."""
     vx = tf[i, IX_VX]
@@ -810,7 +823,7 @@ def _rule_holds(ti, tf, pi, pf, i):
             and math.sqrt(vx * vx + vy * vy) >= pf[PF_RULE_SPEED])
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc):
     q = counts[C_REQ]
     _patch_read(ti, tf, pf, pi, i, patches[q])
@@ -827,10 +840,10 @@ def _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc):
 
 # ----------------------------------------------------------------------------- driver
 
-@njit(cache=True)
+@njit(**KERNEL)
 def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, grid,
                sae_t, sae_init, flow, flow_set, sc, pi, pf,
-               samples, life, reqs, patches, assign, assign_offset, counts):
+               samples, life, reqs, patches, assign, assign_offset, counts, matched):
     """Process events ``start:stop`` of the given columns.
 
     Returns the index one past the last event fully processed; ``counts[3]`` says why it
@@ -842,7 +855,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
     cap_l = life.shape[0]
     cap_r = reqs.shape[0]
     mm = pi[PI_MAX_MATCHES]
-    matched = np.empty(2 * mm, np.int64)   # valid matches in [0, mm), candidates in [mm, 2 mm)
+    # matched: int64 scratch (>= 2 max_matches): valid matches in [0, mm), candidates in [mm, 2 mm)
     cell = pi[PI_CELL_PX]
     ncx = pi[PI_NCX]
     ncy = pi[PI_NCY]
@@ -925,8 +938,10 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
         cy = yi // cell
         mx = xi // ccell
         my = yi // ccell
+        any_coarse = sc[SC_N_COARSE] > 0
+        any_over = sc[SC_N_OVERFLOW] > 0
         for pass_ in range(19):
-            # 3 x 3 fine cells, 3 x 3 coarse cells, then the overflow list
+            # 3 x 3 fine cells, 3 x 3 coarse cells, then the overflow list (skipped when empty)
             if pass_ < 9:
                 gx = cx + (pass_ % 3) - 1
                 gy = cy + (pass_ // 3) - 1
@@ -934,12 +949,16 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                     continue
                 i = grid[gy * ncx + gx]
             elif pass_ < 18:
+                if not any_coarse:
+                    continue
                 gx = mx + ((pass_ - 9) % 3) - 1
                 gy = my + ((pass_ - 9) // 3) - 1
                 if gx < 0 or gy < 0 or gx >= mcx or gy >= mcy:
                     continue
                 i = grid[nfine + gy * mcx + gx]
             else:
+                if not any_over:
+                    continue
                 i = grid[overflow]
             while i >= 0:
                 rx = ex - sig * tf[i, IX_DX] - tf[i, IX_X]
@@ -1041,7 +1060,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                         sc[SC_COASTED] += 1
                     else:
                         _update(ti, tf, pi, pf, i, ex, ey, sig)
-                act = _touch(ti, tf, grid, pi, pf, i, ex, ey, sig, t)
+                act = _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sig, t)
                 if act > 0:
                     _delete(ti, tf, grid, sc, pi, i, t, act, life, counts)
                     continue

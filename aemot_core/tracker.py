@@ -187,6 +187,7 @@ class Tracker:
         self._prm, self._vecs = make_kparams(config, self.width, self.height)
         cap = config.detector.max_tracks
         self._maps = make_detector_maps(self.width, self.height)
+        self._matched = np.empty(2 * self._prm.max_matches, np.int64)  # kernel scratch
         self._bank = make_track_bank(cap, config.filter.ring_buffer_len,
                                      config.validation.buffer_size, self.width, self.height,
                                      config.association.grid_cell_px)
@@ -283,7 +284,7 @@ class Tracker:
             new_pos = K.run_events(cols.x, cols.y, cols.p, cols.t, pos, stop, stop_on_request,
                                    b.ti, b.tf, b.grid, *self._maps, self._sc, self._pi, self._pf,
                                    self._samples, self._life, self._reqs, self._patches,
-                                   assign, start, self._counts)
+                                   assign, start, self._counts, self._matched)
             parts.append(self._drain())
             pos = new_pos
             reason = int(self._counts[3])
@@ -297,9 +298,8 @@ class Tracker:
 
     def _drain(self) -> TrackUpdates:
         ns, nl, nr = (int(c) for c in self._counts[:3])
+        # rows come out by tick, and by track id within a tick (the live list is kept in id order)
         samples = self._samples[:ns].copy()
-        if ns:
-            samples = samples[np.lexsort((samples["track_id"], samples["t_us"]))]
         return TrackUpdates(samples=samples, lifecycle=self._life[:nl].copy(),
                             requests=self._reqs[:nr].copy(), patches=self._patches[:nr].copy())
 

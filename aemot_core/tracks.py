@@ -41,6 +41,8 @@ SC_VERDICTS_STALE = 18
 SC_MIN_DEADLINE = 19  # µs, no timeout can fire at an evaluation tick <= this (a lower bound)
 SC_NEXT_CROWD = 20    # µs, next crowding tick
 SC_COASTED = 21       # events given predict-only to a crowded valid track
+SC_N_COARSE = 22      # tracks listed in coarse cells
+SC_N_OVERFLOW = 23    # tracks in the overflow list
 SC_DEL_BASE = 32  # + Reason value
 SC_SIZE = 64
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from aemot_core.errors import InputError
 from aemot_core.events import FIELD_ALIASES
@@ -54,6 +55,49 @@ def _field(events: np.ndarray, name: str) -> np.ndarray:
         f"aemot_core.events.make_events(x, y, p, t)")
 
 
+@njit(cache=True, nogil=True)
+def _columns_if_clean(xs, ys, ps, ts, width, height, last_t, x32, y32, p8, t64):
+    """One pass over integer columns: fill the kernel columns and return True when every
+    event is on the sensor and no timestamp goes back; False at the first problem (the
+    caller then runs the full checks, which name it)."""
+    prev = last_t
+    for k in range(xs.shape[0]):
+        x = xs[k]
+        y = ys[k]
+        t = ts[k]
+        if x < 0 or x >= width or y < 0 or y >= height or t < prev:
+            return False
+        prev = t
+        x32[k] = x
+        y32[k] = y
+        p8[k] = 1 if ps[k] > 0 else -1
+        t64[k] = t
+    return True
+
+
+# native-endian dtypes of the one-pass path (each combination is one compiled specialisation)
+_FAST_XY = {np.dtype(c) for c in ("=u2", "=i2", "=u4", "=i4", "=i8")}
+_FAST_P = {np.dtype(c) for c in ("=i1", "=u1", "=i2", "?")}
+_FAST_T = {np.dtype(c) for c in ("=i8", "=u4", "=i4")}
+
+
+def _fast_columns(xs, ys, ps, ts, width, height, last_t) -> EventColumns | None:
+    """Kernel columns of a batch of integer fields that needs no dropping, else None."""
+    if not (xs.dtype in _FAST_XY and ys.dtype in _FAST_XY and ps.dtype in _FAST_P
+            and ts.dtype in _FAST_T):
+        return None
+    n = xs.shape[0]
+    x32 = np.empty(n, np.int32)
+    y32 = np.empty(n, np.int32)
+    p8 = np.empty(n, np.int8)
+    t64 = np.empty(n, np.int64)
+    lo = np.iinfo(np.int64).min if last_t is None else int(last_t)
+    if not _columns_if_clean(xs, ys, ps.view(np.uint8) if ps.dtype.kind == "b" else ps, ts,
+                             int(width), int(height), lo, x32, y32, p8, t64):
+        return None
+    return EventColumns(x32, y32, p8, t64, None)
+
+
 def _first(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
@@ -94,6 +138,11 @@ def check_events(events: np.ndarray, width: int, height: int, last_t: int | None
         if col.ndim != 1:
             raise InputError(f"event field {name!r} holds {col.shape[1:]} values per event; "
                              f"expected one scalar per event")
+    if policy not in ("raise", "drop"):
+        raise InputError(f"unknown on_invalid policy {policy!r}; use 'raise' or 'drop'")
+    fast = _fast_columns(xs, ys, ps, ts, width, height, last_t)
+    if fast is not None:
+        return fast
     n = events.shape[0]
     bad_finite = np.zeros(n, bool)
     for col in (xs, ys, ps, ts):
