@@ -119,7 +119,7 @@ def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio
 
 @njit(**KERNEL)
 def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
-               lam_min, lam_max):
+               lam_min, lam_max, c, s):
     """Fuse one event into one track row (H and G pseudo-measurements), in place.
 
     ``row`` holds the state at ``[0:10]``, the covariance at ``[OP:OP+100]`` and scratch at
@@ -145,6 +145,9 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
         Joseph-form covariance update instead of ``P - K S Kᵀ``.
     lam_min, lam_max : float
         Bounds applied to λ1, λ2 after the update (px).
+    c, s : float
+        cos θ, sin θ of the predicted orientation (the caller may have them already; see
+        :func:`rotate`).
 
     Returns
     -------
@@ -156,11 +159,8 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
     py = tf[i, IX_Y]
     l1 = tf[i, IX_L1]
     l2 = tf[i, IX_L2]
-    th = tf[i, IX_TH]
     ex = ex_evt - sigma * tf[i, IX_DX] - px
     ey = ey_evt - sigma * tf[i, IX_DY] - py
-    c = math.cos(th)
-    s = math.sin(th)
     u1 = c * ex + s * ey
     u2 = -s * ex + c * ey
     il1 = 1.0 / l1
@@ -360,7 +360,7 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, l
     tf[0, 0:N_STATE] = x
     tf[0, OP:OP + 100] = P.ravel()
     u1sq, u2sq = update_row(tf, 0, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
-                            lam_min, lam_max)
+                            lam_min, lam_max, math.cos(x[IX_TH]), math.sin(x[IX_TH]))
     x[:] = tf[0, 0:N_STATE]
     P[:, :] = tf[0, OP:OP + 100].reshape(N_STATE, N_STATE)
     d = work.reshape(-1)
@@ -368,6 +368,26 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, l
     d[61] = tf[0, OWK + 61]
     d[62] = tf[0, OWK + 62]
     return u1sq, u2sq
+
+
+@njit(**KERNEL)
+def rotate(c, s, th_from, th_to, exact):
+    """cos and sin of ``th_to`` given ``c, s`` = cos, sin of ``th_from``.
+
+    For a small step |δ| < 1e-3 (the usual change of θ between two events) the pair is
+    rotated by δ with Taylor polynomials (truncation < 1e-24, so exact to rounding) instead
+    of calling the C library; otherwise, or with ``exact``, it is computed directly. Callers
+    pass ``exact`` periodically so rounding cannot accumulate.
+    """
+    d = th_to - th_from
+    if d == 0.0 and not exact:
+        return c, s
+    if exact or not (abs(d) < 1e-3):
+        return math.cos(th_to), math.sin(th_to)
+    d2 = d * d
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
+    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))))
+    return c * cd - s * sd, s * cd + c * sd
 
 
 @njit(**KERNEL)

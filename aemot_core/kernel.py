@@ -34,12 +34,12 @@ _jitcache.check()
 
 from aemot_core.detector import detector_event
 from aemot_core.ekf import (
-    IX_DX, IX_DY, IX_L1, IX_L2, IX_TH, IX_VX, IX_VY, IX_X, IX_Y, OP, canonical_shape, predict_row,
+    IX_DX, IX_DY, IX_L1, IX_L2, IX_TH, IX_VX, IX_VY, IX_X, IX_Y, OP, canonical_shape, predict_row, rotate,
     update_row,
 )
 from aemot_core.outputs import PATCH_SIZE
 from aemot_core.tracks import (
-    F_DTMEAN, F_ER, F_GA, F_S1, F_S2, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
+    F_COS, F_DTMEAN, F_ER, F_GA, F_S1, F_S2, F_SIN, F_THC, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
     I_PRV, I_CROWDED, I_PTAU, I_RCOUNT, I_REQSEQ, I_RHEAD, I_STATUS, I_TCREATED, I_TID, I_TLAST, I_VCOUNT,
     I_VHEAD, COARSE, OPATCH, ORING, OV, SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS,
     SC_EVENT_INDEX, SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID,
@@ -295,14 +295,16 @@ def _grid_remove(ti, grid, sc, pi, i):
     ti[i, I_PRV] = -1
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     """Recompute the gate quadratic form, bounding radius and grid cell of slot ``i``."""
     l1 = tf[i, IX_L1]
     l2 = tf[i, IX_L2]
     th = tf[i, IX_TH]
-    c = math.cos(th)
-    s = math.sin(th)
+    c, s = rotate(tf[i, F_COS], tf[i, F_SIN], tf[i, F_THC], th, (ti[i, I_NEV] & 63) == 0)
+    tf[i, F_COS] = c
+    tf[i, F_SIN] = s
+    tf[i, F_THC] = th
     if pi[PI_MAHAL_SQ]:
         i1 = 1.0 / (l1 * l1)
         i2 = 1.0 / (l2 * l2)
@@ -343,10 +345,11 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     newc = nfine + mcx * mcy  # overflow list
     if px >= 0.0 and py >= 0.0 and px < ncx * cell and py < ncy * cell:
         if r <= cell:
-            newc = int(py // cell) * ncx + int(px // cell)
+            # px, py >= 0: truncation is floor (a float // would call fmod)
+            newc = min(int(py / cell), ncy - 1) * ncx + min(int(px / cell), ncx - 1)
         elif r <= COARSE * cell:
             cc = COARSE * cell
-            newc = nfine + int(py // cc) * mcx + int(px // cc)
+            newc = nfine + min(int(py / cc), mcy - 1) * mcx + min(int(px / cc), mcx - 1)
     if newc != ti[i, I_CELL]:
         _grid_remove(ti, grid, sc, pi, i)
         _grid_count(sc, pi, newc, 1)
@@ -402,6 +405,7 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     tf[i, IX_VY] = vy
     tf[i, IX_L1] = pf[PF_LAM_INIT]
     tf[i, IX_L2] = pf[PF_LAM_INIT]
+    tf[i, F_COS] = 1.0   # θ = 0
     for a in range(10):
         tf[i, OP + 11 * a] = pf[PF_P0 + a]
     _refresh_gate(ti, tf, grid, sc, pi, pf, i)
@@ -476,7 +480,7 @@ def _patch_read(ti, tf, pf, pi, i, out):
 
 # ----------------------------------------------------------------------------- evaluation
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _state_check(tf, pi, pf, i):
     """Reason to delete slot ``i`` from its state alone, or 0."""
     for j in range(10):
@@ -522,7 +526,7 @@ def _timeout_check(ti, tf, pi, pf, i, t_now):
 NO_DEADLINE = 1 << 62
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _deadline(ti, tf, pi, pf, i):
     """Latest evaluation time (µs) at which :func:`_timeout_check` cannot yet fire for slot ``i``.
 
@@ -547,7 +551,7 @@ def _deadline(ti, tf, pi, pf, i):
     return ti[i, I_TLAST] + int(math.floor(thr))
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _note_deadline(ti, tf, sc, pi, pf, i):
     """Lower the stream's evaluation bound to slot ``i``'s deadline after its state changed."""
     d = _deadline(ti, tf, pi, pf, i)
@@ -701,7 +705,7 @@ def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
 
 # ----------------------------------------------------------------------------- per-track work
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _predict(ti, tf, pi, pf, i, t):
     """EKF prediction of slot ``i`` to time ``t`` (µs), with the mean-interval bookkeeping."""
     dt = (t - ti[i, I_TLAST]) * 1e-6
@@ -720,7 +724,7 @@ def _predict(ti, tf, pi, pf, i, t):
     predict_row(tf, i, dt, pf, PF_Q, vm, pf[PF_Q_VEL_ALIGNED], pf[PF_ALIGNED_RATIO])
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _update(ti, tf, pi, pf, i, ex, ey, sigma):
     """EKF update of slot ``i`` with one event, then push it into the ring buffer.
 
@@ -732,9 +736,14 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
     L = pi[PI_RING_LEN]
     cnt = ti[i, I_RCOUNT]
     n_old = cnt if cnt < L - 1 else L - 1
+    th = tf[i, IX_TH]
+    c, s = rotate(tf[i, F_COS], tf[i, F_SIN], tf[i, F_THC], th, False)
+    tf[i, F_COS] = c
+    tf[i, F_SIN] = s
+    tf[i, F_THC] = th
     u1sq, u2sq = update_row(tf, i, ex, ey, sigma, tf[i, F_S1], tf[i, F_S2], n_old,
                             pi[PI_G_CONSISTENT] != 0, pi[PI_JOSEPH] != 0, pf[PF_LAM_MIN],
-                            pf[PF_LAM_MAX])
+                            pf[PF_LAM_MAX], c, s)
     if u1sq < 0.0:
         return  # singular innovation covariance: no update (the predict already happened)
     h = ti[i, I_RHEAD]
@@ -765,7 +774,7 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
         tf[i, F_S2] = s2
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sigma, t):
     """Bookkeeping after a predict or predict+update of slot ``i`` with one event.
 

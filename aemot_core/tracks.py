@@ -78,9 +78,10 @@ F_GR = ROW_LEN + 4       # px, bounding radius of the gate + |Δ|
 F_ER = ROW_LEN + 5       # px, dynamic Euclidean radius (gate = 'euclidean')
 F_S1 = ROW_LEN + 6       # px², Σ u_j1² over the ring entries the next update's G uses
 F_S2 = ROW_LEN + 7       # px², Σ u_j2² (running sums, recomputed exactly at every wrap)
-F_SPARE1 = ROW_LEN + 8
-F_SPARE2 = ROW_LEN + 9
-OPATCH = ROW_LEN + 10    # intensity patch J, 28 x 28 row-major
+F_COS = ROW_LEN + 8      # cos θ_c, sin θ_c, θ_c: the orientation whose cos/sin are known
+F_SIN = ROW_LEN + 9
+F_THC = ROW_LEN + 10
+OPATCH = ROW_LEN + 11    # intensity patch J, 28 x 28 row-major
 ORING = OPATCH + PATCH_SIZE * PATCH_SIZE   # ring buffer: (u1², u2²) pairs
 N_TF_FIXED = ORING
 
