@@ -57,7 +57,7 @@ VEL_ALIGNED_REFERENCE = 1
 VEL_ALIGNED_PROJECTOR = 2
 
 
-@njit(**KERNEL)
+@njit(inline='always', **KERNEL)
 def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio):
     """Propagate one track row (state ``[0:10]``, covariance ``[OP:OP+100]``) by ``dt_s``, in place.
 

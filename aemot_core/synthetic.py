@@ -120,3 +120,39 @@ def swarm(n_blobs: int = 80, width: int = 1280, height: int = 720, duration_us: 
                           theta=ang, rate_hz=rate_hz, t_start_us=0, t_end_us=duration_us))
     ev, lab = scene(blobs, noise_hz, duration_us, width, height, seed=seed + 1)
     return ev, lab, blobs
+
+
+def steady_swarm(n_visible: int = 80, width: int = 1280, height: int = 720,
+                 duration_us: int = 1_000_000, noise_hz: float = 100_000.0,
+                 rate_hz: float = 10_000.0, life_us: int = 300_000, seed: int = 0
+                 ) -> tuple[np.ndarray, np.ndarray, list[Blob]]:
+    """About ``n_visible`` blobs in view at every moment, plus uniform noise.
+
+    Each blob lives ``life_us`` on a straight path at 100-1500 px/s that stays inside the
+    sensor; start times are staggered so that the count in view is steady (unlike
+    :func:`swarm`, whose blobs all start at once and leave the frame).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(n_visible * (duration_us + life_us) / life_us))
+    life_s = life_us * 1e-6
+    blobs = []
+    for _ in range(n):
+        t0 = int(rng.uniform(-life_us, duration_us))
+        speed = rng.uniform(100, 1500)
+        ang = rng.uniform(0, 2 * np.pi)
+        vx, vy = speed * np.cos(ang), speed * np.sin(ang)
+        # start where the whole path of this life stays 20 px inside the frame
+        lo_x, hi_x = 20 - min(0.0, vx * life_s), width - 20 - max(0.0, vx * life_s)
+        lo_y, hi_y = 20 - min(0.0, vy * life_s), height - 20 - max(0.0, vy * life_s)
+        if lo_x >= hi_x or lo_y >= hi_y:
+            vx, vy = vx / 4, vy / 4
+            lo_x, hi_x = 20 - min(0.0, vx * life_s), width - 20 - max(0.0, vx * life_s)
+            lo_y, hi_y = 20 - min(0.0, vy * life_s), height - 20 - max(0.0, vy * life_s)
+        x0, y0 = rng.uniform(lo_x, hi_x), rng.uniform(lo_y, hi_y)
+        if t0 < 0:  # already flying at t = 0: start it where it would be then
+            x0, y0 = x0 - vx * t0 * 1e-6, y0 - vy * t0 * 1e-6
+        blobs.append(Blob(x0=x0, y0=y0, vx=vx, vy=vy, a=rng.uniform(1.5, 3.0),
+                          b=rng.uniform(1.0, 1.5), theta=ang, rate_hz=rate_hz,
+                          t_start_us=max(t0, 0), t_end_us=min(t0 + life_us, duration_us)))
+    ev, lab = scene(blobs, noise_hz, duration_us, width, height, seed=seed + 1)
+    return ev, lab, blobs

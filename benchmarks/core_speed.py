@@ -1,8 +1,14 @@
 """Throughput of ``Tracker.process`` (no classifier), compile time, and memory bound.
 
-Scene (issue 2): 1280 x 720, 80 moving blobs (synthetic model, 10 k events/s each, 100-1500
-px/s) plus 100 k events/s of uniform noise, 2 s. Also runs the rendered simulator swarm
-preset (``aemot simulate swarm``) when ``--scene DIR`` is given.
+Scenes (issue 2: 1280 x 720, ~80 moving blobs, 100 k events/s of uniform noise, 2 s):
+
+* ``steady``: :func:`aemot_core.synthetic.steady_swarm` — 80 blobs in view at every moment
+  (10 k events/s each, 100-1500 px/s, 0.3 s lives, staggered), 1.8 M events;
+* ``swarm``: :func:`aemot_core.synthetic.swarm` — 80 blobs that all start at t = 0 and
+  leave the frame (fewer in view later), 0.7 M events.
+
+Also runs the rendered simulator swarm preset (``aemot simulate swarm``) when ``--scene DIR``
+is given.
 
 Usage::
 
@@ -27,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from aemot_core.config import load_config  # noqa: E402
-from aemot_core.synthetic import swarm  # noqa: E402
+from aemot_core.synthetic import steady_swarm, swarm  # noqa: E402
 from aemot_core.tracker import Tracker  # noqa: E402
 
 
@@ -66,9 +72,12 @@ def main() -> None:
     tr.process(tiny)
     print(f"first call (numba compile or cache load): {time.perf_counter() - t0:.2f} s")
 
+    steady, _, _ = steady_swarm(80, 1280, 720, int(args.duration_s * 1e6), noise_hz=100_000.0,
+                                rate_hz=10_000.0, seed=3)
+    bench(steady, 1280, 720, args.repeats, "steady swarm: 80 blobs in view + 100 k/s noise")
     ev, _, _ = swarm(80, 1280, 720, int(args.duration_s * 1e6), noise_hz=100_000.0,
                      rate_hz=10_000.0, seed=3)
-    bench(ev, 1280, 720, args.repeats, "synthetic swarm 80 blobs + 100 k/s noise")
+    bench(ev, 1280, 720, args.repeats, "swarm: 80 blobs leaving the frame + 100 k/s noise")
 
     # memory: process the same stream twice over (time-shifted); peak RSS must not grow
     cfg = load_config(overrides={"validation": {"mode": "rule"}})
