@@ -374,19 +374,22 @@ def ekf_update(x, P, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph, l
 def rotate(c, s, th_from, th_to, exact):
     """cos and sin of ``th_to`` given ``c, s`` = cos, sin of ``th_from``.
 
-    For a small step |δ| < 1e-3 (the usual change of θ between two events) the pair is
-    rotated by δ with Taylor polynomials (truncation < 1e-24, so exact to rounding) instead
+    For a small step |δ| < 0.05 (the usual change of θ between two events) the pair is
+    rotated by δ with Taylor polynomials to δ¹⁰ / δ¹¹ (truncation < 1e-24, so exact to
+    rounding) instead
     of calling the C library; otherwise, or with ``exact``, it is computed directly. Callers
     pass ``exact`` periodically so rounding cannot accumulate.
     """
     d = th_to - th_from
     if d == 0.0 and not exact:
         return c, s
-    if exact or not (abs(d) < 1e-3):
+    if exact or not (abs(d) < 0.05):
         return math.cos(th_to), math.sin(th_to)
     d2 = d * d
-    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0)))
-    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0))))
+    cd = 1.0 - d2 * (1.0 / 2.0 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (
+        1.0 / 40320.0 - d2 * (1.0 / 3628800.0)))))
+    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0 - d2 * (
+        1.0 / 362880.0 - d2 * (1.0 / 39916800.0))))))
     return c * cd - s * sd, s * cd + c * sd
 
 

@@ -483,10 +483,12 @@ def _patch_read(ti, tf, pf, pi, i, out):
 @njit(inline='always', **KERNEL)
 def _state_check(tf, pi, pf, i):
     """Reason to delete slot ``i`` from its state alone, or 0."""
+    # one test for all: a NaN or inf anywhere makes the sum non-finite (finite values of a
+    # working filter are far from overflowing it)
+    tot = tf[i, OP] + tf[i, OP + 11]
     for j in range(10):
-        if not math.isfinite(tf[i, j]):
-            return R_NUMERIC
-    if not (math.isfinite(tf[i, OP]) and math.isfinite(tf[i, OP + 11])):
+        tot += tf[i, j]
+    if not math.isfinite(tot):
         return R_NUMERIC
     m = pf[PF_MARGIN]
     px = tf[i, IX_X]
