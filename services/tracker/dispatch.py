@@ -242,7 +242,10 @@ class Dispatcher:
         self.counters["sent"] += 1
         try:
             self.session.get(keys.classify_key(self.site, wid),
-                             zenoh.handlers.Callback(on_reply, on_done),
+                             # indirect=False: the reply callback (a queue put) runs on
+                             # zenoh's own thread; the default starts a Python thread per get
+                             # (~0.7 ms of the tracker's main thread each, measured)
+                             zenoh.handlers.Callback(on_reply, on_done, indirect=False),
                              payload=payload, encoding=self._encoding,
                              timeout=self.request_timeout_s,
                              target=zenoh.QueryTarget.BEST_MATCHING,

@@ -55,6 +55,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from aemot_core.errors import AemotError, ConfigError
+from aemot_core.events import EVENT_DTYPE
 from schemas import keys
 from schemas.codec import Decoder, encode, encode_lifecycle, encode_track_update
 from schemas.messages import ENCODING_SCHEMA, EndOfStream, EventBatch
@@ -526,7 +527,6 @@ class TrackerService:
     # --------------------------------------------------------------- events
     def warm_up(self) -> None:
         """Run the core once on a few synthetic events so JIT compilation is not on the clock."""
-        from aemot_core.events import EVENT_DTYPE
 
         t0 = time.monotonic()
         ev = np.zeros(64, EVENT_DTYPE)
@@ -623,8 +623,10 @@ class TrackerService:
         assert st is not None
         if not self._stamp_pending:
             self._stamp_pending = group[0].stamp_ns
+        # several batches: join their raw bytes (one memcpy; np.concatenate of the structured
+        # arrays costs ~1.5 ms per 32 batches in dtype promotion and field-wise copies)
         events = group[0].events() if len(group) == 1 else \
-            np.concatenate([m.events() for m in group])
+            np.frombuffer(b"".join([m.ev for m in group]), dtype=EVENT_DTYPE)
         try:
             self._process(events)
         except AemotError as e:
