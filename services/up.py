@@ -122,6 +122,10 @@ class Pipeline:
         for var in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE",
                     "AEMOT_ID", "ZENOH_CONFIG"):
             env.pop(var, None)
+        # the allocator settings of deploy/systemd/aemot.env (zenoh-notes §2.3): without them
+        # glibc keeps returning and re-mapping ~130 KB batch buffers and RSS creeps up
+        env.setdefault("MALLOC_MMAP_THRESHOLD_", "16777216")
+        env.setdefault("MALLOC_TRIM_THRESHOLD_", "67108864")
         fh = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - open for the child's lifetime
         proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True)
