@@ -117,6 +117,29 @@ def predict_row(tf, i, dt_s, qdiag, qoff, vel_mode, q_vel_aligned, aligned_ratio
     return dt_s
 
 
+@njit(inline='always', **KERNEL)
+def _times_ct(tf, i, base, s_col, s_row, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1,
+              c1l2, c1t, c1dx, c1dy, c2l1, c2l2):
+    """A Cᵀ (10 x 3) into the scratch at ``OWK`` (by column), A[r, c] = row[base + s_col c + s_row r].
+
+    C has non-zero columns x, y, λ1, λ2, θ, Δx, Δy (rows 0, 1: H) and λ1, λ2 (row 2: G).
+    """
+    for r in range(N_STATE):
+        b = base + s_row * r
+        ax = tf[i, b + s_col * IX_X]
+        ay = tf[i, b + s_col * IX_Y]
+        al1 = tf[i, b + s_col * IX_L1]
+        al2 = tf[i, b + s_col * IX_L2]
+        ath = tf[i, b + s_col * IX_TH]
+        adx = tf[i, b + s_col * IX_DX]
+        ady = tf[i, b + s_col * IX_DY]
+        tf[i, OWK + r] = (ax * c0x + ay * c0y + al1 * c0l1 + al2 * c0l2 + ath * c0t
+                          + adx * c0dx + ady * c0dy)
+        tf[i, OWK + 10 + r] = (ax * c1x + ay * c1y + al1 * c1l1 + al2 * c1l2 + ath * c1t
+                               + adx * c1dx + ady * c1dy)
+        tf[i, OWK + 20 + r] = al1 * c2l1 + al2 * c2l2
+
+
 @njit(**KERNEL)
 def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
                lam_min, lam_max, c, s):
@@ -195,19 +218,8 @@ def update_row(tf, i, ex_evt, ey_evt, sigma, s1, s2, n_g, g_consistent, joseph,
     i1 = -h2
     # PCt = P Cᵀ (10 x 3), stored by column at OWK (col 0), OWK+10 (col 1), OWK+20 (col 2).
     # P is exactly symmetric, so column c of P is row c: sums of contiguous rows vectorise.
-    for r in range(N_STATE):
-        px_ = tf[i, OP + 10 * IX_X + r]
-        py_ = tf[i, OP + 10 * IX_Y + r]
-        pl1 = tf[i, OP + 10 * IX_L1 + r]
-        pl2 = tf[i, OP + 10 * IX_L2 + r]
-        pth = tf[i, OP + 10 * IX_TH + r]
-        pdx = tf[i, OP + 10 * IX_DX + r]
-        pdy = tf[i, OP + 10 * IX_DY + r]
-        tf[i, OWK + r] = (px_ * c0x + py_ * c0y + pl1 * c0l1 + pl2 * c0l2 + pth * c0t
-                          + pdx * c0dx + pdy * c0dy)
-        tf[i, OWK + 10 + r] = (px_ * c1x + py_ * c1y + pl1 * c1l1 + pl2 * c1l2 + pth * c1t
-                               + pdx * c1dx + pdy * c1dy)
-        tf[i, OWK + 20 + r] = pl1 * c2l1 + pl2 * c2l2
+    _times_ct(tf, i, OP, 10, 1, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2,
+              c1t, c1dx, c1dy, c2l1, c2l2)
     # S = C P Cᵀ + R (symmetric 3x3)
     s00 = (c0x * tf[i, OWK + IX_X] + c0y * tf[i, OWK + IX_Y] + c0l1 * tf[i, OWK + IX_L1]
            + c0l2 * tf[i, OWK + IX_L2] + c0t * tf[i, OWK + IX_TH] + c0dx * tf[i, OWK + IX_DX]
@@ -307,19 +319,8 @@ def _joseph_row(tf, i, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1
             tf[i, M + 10 * r + q] = tf[i, OP + 10 * r + q] - (
                 k0 * tf[i, OWK + q] + k1 * tf[i, OWK + 10 + q] + k2 * tf[i, OWK + 20 + q])
     # M Cᵀ, overwriting P Cᵀ (no longer needed)
-    for r in range(N_STATE):
-        mx = tf[i, M + 10 * r + IX_X]
-        my = tf[i, M + 10 * r + IX_Y]
-        ml1 = tf[i, M + 10 * r + IX_L1]
-        ml2 = tf[i, M + 10 * r + IX_L2]
-        mt = tf[i, M + 10 * r + IX_TH]
-        mdx = tf[i, M + 10 * r + IX_DX]
-        mdy = tf[i, M + 10 * r + IX_DY]
-        tf[i, OWK + r] = (mx * c0x + my * c0y + ml1 * c0l1 + ml2 * c0l2 + mt * c0t
-                          + mdx * c0dx + mdy * c0dy)
-        tf[i, OWK + 10 + r] = (mx * c1x + my * c1y + ml1 * c1l1 + ml2 * c1l2 + mt * c1t
-                               + mdx * c1dx + mdy * c1dy)
-        tf[i, OWK + 20 + r] = ml1 * c2l1 + ml2 * c2l2
+    _times_ct(tf, i, M, 1, 10, c0x, c0y, c0l1, c0l2, c0t, c0dx, c0dy, c1x, c1y, c1l1, c1l2,
+              c1t, c1dx, c1dy, c2l1, c2l2)
     # P = M (I - K C)ᵀ + K R Kᵀ, symmetrised
     for r in range(N_STATE):
         for q in range(r, N_STATE):
