@@ -341,12 +341,7 @@ def run_pipeline(args: argparse.Namespace, scene: Path, run_dir: Path, loops: in
     pipe = LoopingPipeline(cfg)
     sampler = Sampler(pipe, cfg.site, cfg.camera, args.sample_s)
 
-    def kill_all() -> None:
-        for ch in pipe.children.values():
-            if ch.proc.poll() is None:
-                ch.proc.kill()
-
-    flag = StopFlag(on_second=kill_all)
+    flag = StopFlag(on_second=pipe.kill_all)
     flag.event = pipe.stop
     flag.install()
     t0 = time.monotonic()

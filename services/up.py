@@ -250,6 +250,12 @@ class Pipeline:
             time.sleep(0.05)
         return False
 
+    def kill_all(self) -> None:
+        """SIGKILL every child still running (the second Ctrl-C)."""
+        for ch in self.children.values():
+            if ch.proc.poll() is None:
+                ch.proc.kill()
+
     def shutdown(self, graceful: bool) -> None:
         """Stop everything still running: source first, then the rest; kill stragglers."""
         self.stopping = True
@@ -354,9 +360,7 @@ def run_up(cfg: UpConfig) -> int:
 
     def kill_all() -> None:
         log.warning("second signal: killing the pipeline")
-        for ch in pipe.children.values():
-            if ch.proc.poll() is None:
-                ch.proc.kill()
+        pipe.kill_all()
 
     flag = StopFlag(on_second=kill_all)
     flag.event = pipe.stop
