@@ -82,6 +82,8 @@ class _Stream:
     live_valid: int = 0
     live_candidates: int = 0
     latency_ms: list[float] = field(default_factory=list)
+    lat_seen: int = 0
+    lat_stride: int = 1
     window_latency: list[float] = field(default_factory=list)
     window_rows: int = 0
     events_processed: int = 0
@@ -227,8 +229,14 @@ class Sink:
         if msg.src_stamp_ns:
             lat = (recv_ns - msg.src_stamp_ns) / 1e6
             if kind == "tracks":
-                if len(st.latency_ms) < 1_000_000:
+                # a uniform subsample of the whole run in bounded memory: keep every
+                # lat_stride-th value; when 200 k are held, drop every other one
+                st.lat_seen += 1
+                if st.lat_seen % st.lat_stride == 0:
                     st.latency_ms.append(lat)
+                    if len(st.latency_ms) >= 200_000:
+                        st.latency_ms = st.latency_ms[1::2]
+                        st.lat_stride *= 2
                 st.window_latency.append(lat)
         for w in st.writers[kind]:
             w.write(rows)

@@ -226,7 +226,8 @@ class TrackerService:
             defaultdict(list)
         self._closed_upto = -1          # sync: windows <= this are applied (late ones asap)
         self._degraded = False
-        self._lags: list[np.ndarray] = []
+        self._lags: list[np.ndarray] = []   # newest verdict lags (bounded, see _apply)
+        self._n_lags = 0
         self.id_offset = 0              # added to track ids on output (streams after the first)
         self.max_id_out = 0             # highest track id published by this process
         self._stall_logged = False
@@ -472,6 +473,12 @@ class TrackerService:
             # `event_index` (sync: <= D by construction; asap: the worker round trip)
             lag = int(self.tracker.events_processed) - event_index.astype(np.int64)
             self._lags.append(lag)
+            self._n_lags += lag.shape[0]
+            if len(self._lags) > 4096 or self._n_lags > 200_000:
+                # bounded memory on endless streams: keep the newest 100 k lags
+                keep = np.concatenate(self._lags)[-100_000:]
+                self._lags = [keep]
+                self._n_lags = keep.shape[0]
             m = int(lag.max())
             if m > self.counters.get("verdict_lag_events_max", -1):
                 self.counters["verdict_lag_events_max"] = m
