@@ -549,7 +549,8 @@ def _markdown(args, r, infl, binfl, pend, p50, p99, lag, plotted) -> str:
          f"{r['machine']['load_avg_end'][0]:.1f}). Raw samples: `{_name(args)}.json`."
          + (f" Services run with `{' '.join(f'{k}={v}' for k, v in args.env.items())}` "
             "(deploy/systemd/aemot.env)." if getattr(args, "env", None) else
-            " Services run with glibc's default allocator settings (as `aemot up`)."), ""]
+            " Services run as `aemot up` starts them (which sets the allocator settings of "
+            "deploy/systemd/aemot.env unless the environment already has them)."), ""]
     if args.mode == "soak":
         L += [f"Real pipeline (`services.up.Pipeline`: tracker, sink (Parquet), "
               f"{args.workers if args.verdicts != 'rule' else 0} classifier worker(s), source "
