@@ -209,6 +209,16 @@ def _local_streams(net: Net, n: int = 5) -> None:
         time.sleep(0.01)
 
 
+def _reads_during_streams(net: Net, n: dict[str, int], subs: list) -> dict[str, int]:
+    """Publish the local streams, then return what the counting subscribers ``subs`` got."""
+    net.seen.clear()
+    _local_streams(net, 5)
+    time.sleep(0.5)
+    for s in subs:   # (a session's own puts reach its own subscribers: stop counting)
+        s.undeclare()
+    return dict(n)
+
+
 def _count_subs(session: zenoh.Session, keys: list[str]) -> tuple[dict[str, int], list]:
     n = {k: 0 for k in keys}
     lock = threading.Lock()
@@ -325,12 +335,7 @@ def test_worker_serves_classify_but_reads_nothing(net: Net) -> None:
                 break
             time.sleep(0.1)
         assert got == [b"verdicts"] and asked == [f"{SITE}/classify/w9"]
-        net.seen.clear()
-        _local_streams(net, 5)
-        time.sleep(0.5)
-        for s in subs:   # (a session's own puts reach its own subscribers: stop counting)
-            s.undeclare()
-        read = dict(n)
+        read = _reads_during_streams(net, n, subs)
         replies = _try_commands(net, c, "worker")
         evil = c.liveliness().declare_token(f"{SITE}/alive/tracker/evil")
         status = [r for r in c.get(f"{SITE}/status/**", timeout=1.0) if r.ok is not None]
@@ -358,12 +363,7 @@ def test_unknown_common_name_is_denied_everything(net: Net) -> None:
     try:
         n, subs = _count_subs(c, ["tracks", "lifecycle", "events"])
         time.sleep(0.5)
-        net.seen.clear()
-        _local_streams(net, 5)
-        time.sleep(0.5)
-        for s in subs:   # (a session's own puts reach its own subscribers: stop counting)
-            s.undeclare()
-        read = dict(n)
+        read = _reads_during_streams(net, n, subs)
         replies = _try_commands(net, c, "stranger")
         tok = c.liveliness().declare_token(f"{SITE}/alive/classifier/stranger")
         status = [r for r in c.get(f"{SITE}/status/**", timeout=1.0) if r.ok is not None]
