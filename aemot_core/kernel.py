@@ -296,15 +296,23 @@ def _grid_remove(ti, grid, sc, pi, i):
 
 
 @njit(inline='always', **KERNEL)
+def _cos_sin(tf, i, exact):
+    """cos θ, sin θ of slot ``i``'s current θ, from the pair carried in ``F_COS``/``F_SIN``
+    (see :func:`aemot_core.ekf.rotate`); the pair is updated."""
+    th = tf[i, IX_TH]
+    c, s = rotate(tf[i, F_COS], tf[i, F_SIN], tf[i, F_THC], th, exact)
+    tf[i, F_COS] = c
+    tf[i, F_SIN] = s
+    tf[i, F_THC] = th
+    return c, s
+
+
+@njit(inline='always', **KERNEL)
 def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     """Recompute the gate quadratic form, bounding radius and grid cell of slot ``i``."""
     l1 = tf[i, IX_L1]
     l2 = tf[i, IX_L2]
-    th = tf[i, IX_TH]
-    c, s = rotate(tf[i, F_COS], tf[i, F_SIN], tf[i, F_THC], th, (ti[i, I_NEV] & 63) == 0)
-    tf[i, F_COS] = c
-    tf[i, F_SIN] = s
-    tf[i, F_THC] = th
+    c, s = _cos_sin(tf, i, (ti[i, I_NEV] & 63) == 0)
     if pi[PI_MAHAL_SQ]:
         i1 = 1.0 / (l1 * l1)
         i2 = 1.0 / (l2 * l2)
@@ -504,24 +512,34 @@ def _state_check(tf, pi, pf, i):
     return 0
 
 
-@njit(**KERNEL)
-def _timeout_check(ti, tf, pi, pf, i, t_now):
-    """Reason to delete slot ``i`` for inactivity at ``t_now``, or 0."""
-    gap = float(t_now - ti[i, I_TLAST])
+@njit(inline='always', **KERNEL)
+def _timeouts(ti, tf, pi, pf, i):
+    """Inactivity thresholds of slot ``i`` (µs): ``(fixed, rate)``, inf where a rule is off."""
     n = ti[i, I_NEV]
     dtm_us = tf[i, F_DTMEAN] * 1e6
+    fixed = np.inf
+    rate = np.inf
     if ti[i, I_STATUS] == VALID:
         if n > pi[PI_MIN_EV_TO]:
-            if gap > pf[PF_VALID_TO_US]:
-                return R_TIMEOUT
-            if dtm_us > 0.0 and gap > pf[PF_VALID_RATE_F] * dtm_us:
-                return R_RATE_TIMEOUT
+            fixed = pf[PF_VALID_TO_US]
+            if dtm_us > 0.0:
+                rate = pf[PF_VALID_RATE_F] * dtm_us
     else:
-        if gap > pf[PF_CAND_TO_US]:
-            return R_TIMEOUT
-        if not pi[PI_RULE_MODE] and n > pi[PI_MIN_EV_TO] and dtm_us > 0.0 and \
-                gap > pf[PF_CAND_RATE_F] * dtm_us:
-            return R_RATE_TIMEOUT
+        fixed = pf[PF_CAND_TO_US]
+        if not pi[PI_RULE_MODE] and n > pi[PI_MIN_EV_TO] and dtm_us > 0.0:
+            rate = pf[PF_CAND_RATE_F] * dtm_us
+    return fixed, rate
+
+
+@njit(**KERNEL)
+def _timeout_check(ti, tf, pi, pf, i, t_now):
+    """Reason to delete slot ``i`` for inactivity at ``t_now``, or 0 (fixed timeout first)."""
+    gap = float(t_now - ti[i, I_TLAST])
+    fixed, rate = _timeouts(ti, tf, pi, pf, i)
+    if gap > fixed:
+        return R_TIMEOUT
+    if gap > rate:
+        return R_RATE_TIMEOUT
     return 0
 
 
@@ -535,19 +553,8 @@ def _deadline(ti, tf, pi, pf, i):
     A timeout fires when ``t_now - t_last > thr`` for an integer gap and a real threshold, i.e.
     exactly when ``t_now > t_last + floor(thr)``. ``NO_DEADLINE`` when no rule applies.
     """
-    n = ti[i, I_NEV]
-    dtm_us = tf[i, F_DTMEAN] * 1e6
-    thr = np.inf
-    if ti[i, I_STATUS] == VALID:
-        if n > pi[PI_MIN_EV_TO]:
-            thr = pf[PF_VALID_TO_US]
-            if dtm_us > 0.0 and pf[PF_VALID_RATE_F] * dtm_us < thr:
-                thr = pf[PF_VALID_RATE_F] * dtm_us
-    else:
-        thr = pf[PF_CAND_TO_US]
-        if not pi[PI_RULE_MODE] and n > pi[PI_MIN_EV_TO] and dtm_us > 0.0 and \
-                pf[PF_CAND_RATE_F] * dtm_us < thr:
-            thr = pf[PF_CAND_RATE_F] * dtm_us
+    fixed, rate = _timeouts(ti, tf, pi, pf, i)
+    thr = min(fixed, rate)
     if not (thr < 1e18):
         return NO_DEADLINE
     return ti[i, I_TLAST] + int(math.floor(thr))
@@ -738,11 +745,7 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
     L = pi[PI_RING_LEN]
     cnt = ti[i, I_RCOUNT]
     n_old = cnt if cnt < L - 1 else L - 1
-    th = tf[i, IX_TH]
-    c, s = rotate(tf[i, F_COS], tf[i, F_SIN], tf[i, F_THC], th, False)
-    tf[i, F_COS] = c
-    tf[i, F_SIN] = s
-    tf[i, F_THC] = th
+    c, s = _cos_sin(tf, i, False)
     u1sq, u2sq = update_row(tf, i, ex, ey, sigma, tf[i, F_S1], tf[i, F_S2], n_old,
                             pi[PI_G_CONSISTENT] != 0, pi[PI_JOSEPH] != 0, pf[PF_LAM_MIN],
                             pf[PF_LAM_MAX], c, s)

@@ -140,14 +140,14 @@ def steady_swarm(n_visible: int = 80, width: int = 1280, height: int = 720,
         t0 = int(rng.uniform(-life_us, duration_us))
         speed = rng.uniform(100, 1500)
         ang = rng.uniform(0, 2 * np.pi)
-        vx, vy = speed * np.cos(ang), speed * np.sin(ang)
-        # start where the whole path of this life stays 20 px inside the frame
-        lo_x, hi_x = 20 - min(0.0, vx * life_s), width - 20 - max(0.0, vx * life_s)
-        lo_y, hi_y = 20 - min(0.0, vy * life_s), height - 20 - max(0.0, vy * life_s)
-        if lo_x >= hi_x or lo_y >= hi_y:
-            vx, vy = vx / 4, vy / 4
+        # start where the whole path of this life stays 20 px inside the frame (a path too
+        # long for the sensor is flown at a quarter of the speed)
+        for scale in (1.0, 0.25):
+            vx, vy = speed * scale * np.cos(ang), speed * scale * np.sin(ang)
             lo_x, hi_x = 20 - min(0.0, vx * life_s), width - 20 - max(0.0, vx * life_s)
             lo_y, hi_y = 20 - min(0.0, vy * life_s), height - 20 - max(0.0, vy * life_s)
+            if lo_x < hi_x and lo_y < hi_y:
+                break
         x0, y0 = rng.uniform(lo_x, hi_x), rng.uniform(lo_y, hi_y)
         if t0 < 0:  # already flying at t = 0: start it where it would be then
             x0, y0 = x0 - vx * t0 * 1e-6, y0 - vy * t0 * 1e-6
