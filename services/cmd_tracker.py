@@ -15,6 +15,7 @@ import click
 
 from aemot_core.errors import AemotError
 from services.common.logs import setup_logging
+from services.common.options import verdict_options
 from services.common.runtime import cli_exit, run_service
 from services.common.transport import transport_options
 
@@ -36,16 +37,7 @@ from services.common.transport import transport_options
               help="Override one tracker config value (repeatable).")
 @click.option("--sample-us", type=click.IntRange(1), default=None,
               help="Track sample period in event time (µs).")
-@click.option("--verdict-mode", type=click.Choice(["sync", "asap"]), default="sync",
-              show_default=True,
-              help="sync: apply verdicts exactly where offline `aemot track` does (waits at "
-                   "window boundaries); asap: apply them when they arrive (live cameras).")
-@click.option("--verdict-max-lag", "verdict_max_lag_events", default=None,
-              type=click.IntRange(1),
-              help="asap: apply every verdict at most this many events after its request "
-                   "(waits for stragglers at multiples of it); default: never wait.")
-@click.option("--verdict-delay", "verdict_delay_events", default=1000, show_default=True,
-              type=click.IntRange(0), help="D: verdict window in events (sync mode).")
+@verdict_options
 @click.option("--verdict-timeout", default=10.0, show_default=True,
               type=click.FloatRange(min=0, min_open=True),
               help="Longest wait for a window's verdicts (sync mode).")

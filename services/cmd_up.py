@@ -13,6 +13,7 @@ import click
 
 from aemot_core.errors import AemotError
 from services.common.logs import setup_logging
+from services.common.options import verdict_options
 
 
 @click.command(name="up", context_settings={"help_option_names": ["-h", "--help"]})
@@ -26,16 +27,7 @@ from services.common.logs import setup_logging
               help="realtime, max or a factor (e.g. 2).")
 @click.option("--no-classifier", is_flag=True,
               help="No workers; validate candidates with the without-classifier rule.")
-@click.option("--verdict-mode", type=click.Choice(["sync", "asap"]), default="sync",
-              show_default=True,
-              help="sync = same tracks as offline `aemot track` (default); asap = live-camera "
-                   "behaviour.")
-@click.option("--verdict-max-lag", "verdict_max_lag_events", default=None,
-              type=click.IntRange(1),
-              help="asap: apply every verdict at most this many events after its request "
-                   "(waits for stragglers at multiples of it); default: never wait.")
-@click.option("--verdict-delay", "verdict_delay_events", default=1000, show_default=True,
-              type=click.IntRange(0), help="D, the verdict window in events (sync).")
+@verdict_options
 @click.option("--tracker-config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Tracker configuration (YAML/TOML).")
 @click.option("--preset", default="bees", show_default=True, help="Configuration preset.")
