@@ -200,8 +200,6 @@ def check_events(events: np.ndarray, width: int, height: int, last_t: int | None
         raise InputError(
             f"event {index_offset + i} (row {i} of this batch) goes back in time: t={int(t64[i])} µs "
             f"after t={prev} µs; sort the events by t (aemot convert sorts) or use on_invalid='drop'")
-    if policy not in ("raise", "drop"):
-        raise InputError(f"unknown on_invalid policy {policy!r}; use 'raise' or 'drop'")
     keep = ok & ~bad_time
     if drops is not None:
         drops.non_finite += int(bad_finite.sum())
