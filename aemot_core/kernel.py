@@ -46,6 +46,7 @@ from aemot_core.tracks import (
     SC_NEXT_SAMPLE, SC_PREDICT_ONLY, SC_PROMOTED, SC_REQUESTS, SC_STARTED, SC_UNASSOCIATED,
     SC_UPDATES, SC_VERDICTS, SC_VERDICTS_STALE, SC_MIN_DEADLINE,
     SC_NEXT_CROWD, SC_COASTED, SC_N_COARSE, SC_N_OVERFLOW,
+    A_X, A_Y, A_DX, A_DY, A_GA, A_GB, A_GC, A_LINK, KIND_VALID, KIND_CANDIDATE, KIND_YOUNG,
 )
 
 # status codes (TrackStatus)
@@ -276,8 +277,15 @@ def _grid_count(sc, pi, c, d):
         sc[SC_N_OVERFLOW] += d
 
 
+@njit(inline='always', **KERNEL)
+def _set_next(ti, ta, i, n):
+    """Slot ``i``'s next slot in its cell list is ``n``, in ``ti`` and in the mirror."""
+    ti[i, I_NXT] = n
+    ta[i, A_LINK] = float(4 * n + (int(ta[i, A_LINK]) & 3))
+
+
 @njit(**KERNEL)
-def _grid_remove(ti, grid, sc, pi, i):
+def _grid_remove(ti, ta, grid, sc, pi, i):
     c = ti[i, I_CELL]
     if c < 0:
         return
@@ -285,13 +293,13 @@ def _grid_remove(ti, grid, sc, pi, i):
     p = ti[i, I_PRV]
     n = ti[i, I_NXT]
     if p >= 0:
-        ti[p, I_NXT] = n
+        _set_next(ti, ta, p, n)
     else:
         grid[c] = n
     if n >= 0:
         ti[n, I_PRV] = p
     ti[i, I_CELL] = -1
-    ti[i, I_NXT] = -1
+    _set_next(ti, ta, i, -1)
     ti[i, I_PRV] = -1
 
 
@@ -308,7 +316,7 @@ def _cos_sin(tf, i, exact):
 
 
 @njit(inline='always', **KERNEL)
-def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
+def _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i):
     """Recompute the gate quadratic form, bounding radius and grid cell of slot ``i``."""
     l1 = tf[i, IX_L1]
     l2 = tf[i, IX_L2]
@@ -319,11 +327,15 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     else:
         i1 = 1.0 / l1
         i2 = 1.0 / l2
-    tf[i, F_GA] = c * c * i1 + s * s * i2
-    tf[i, F_GB] = c * s * (i1 - i2)
-    tf[i, F_GC] = s * s * i1 + c * c * i2
+    ga = c * c * i1 + s * s * i2
+    gb = c * s * (i1 - i2)
+    gc = s * s * i1 + c * c * i2
+    tf[i, F_GA] = ga
+    tf[i, F_GB] = gb
+    tf[i, F_GC] = gc
     lmax = max(l1, l2)
     if ti[i, I_STATUS] == VALID:
+        kind = KIND_VALID
         if pi[PI_GATE_EUCLID]:
             r = tf[i, F_ER]
         elif pi[PI_MAHAL_SQ]:
@@ -331,10 +343,13 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
         else:
             r = math.sqrt(pf[PF_GATE_THR] * lmax)
     elif ti[i, I_NEV] <= pi[PI_YOUNG_EVENTS]:
+        kind = KIND_YOUNG
         r = pf[PF_YOUNG_R]
     elif pi[PI_MAHAL_SQ]:
+        kind = KIND_CANDIDATE
         r = math.sqrt(pf[PF_CAND_THR]) * lmax
     else:
+        kind = KIND_CANDIDATE
         r = math.sqrt(pf[PF_CAND_THR] * lmax)
     if r > pf[PF_PREGATE]:
         r = pf[PF_PREGATE]
@@ -344,6 +359,14 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
     tf[i, F_GR] = r
     px = tf[i, IX_X]
     py = tf[i, IX_Y]
+    # the association mirror (one cache line; see tracks.OA)
+    ta[i, A_X] = px
+    ta[i, A_Y] = py
+    ta[i, A_DX] = dx
+    ta[i, A_DY] = dy
+    ta[i, A_GA] = ga
+    ta[i, A_GB] = gb
+    ta[i, A_GC] = gc
     cell = pi[PI_CELL_PX]
     ncx = pi[PI_NCX]
     ncy = pi[PI_NCY]
@@ -359,7 +382,7 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
             cc = COARSE * cell
             newc = nfine + min(int(py / cc), mcy - 1) * mcx + min(int(px / cc), mcx - 1)
     if newc != ti[i, I_CELL]:
-        _grid_remove(ti, grid, sc, pi, i)
+        _grid_remove(ti, ta, grid, sc, pi, i)
         _grid_count(sc, pi, newc, 1)
         h = grid[newc]
         ti[i, I_NXT] = h
@@ -368,6 +391,7 @@ def _refresh_gate(ti, tf, grid, sc, pi, pf, i):
             ti[h, I_PRV] = i
         grid[newc] = i
         ti[i, I_CELL] = newc
+    ta[i, A_LINK] = float(4 * ti[i, I_NXT] + kind)
 
 
 # ----------------------------------------------------------------------------- lifecycle
@@ -386,7 +410,7 @@ def _life_row(life, counts, t, tid, kind, reason, x, y, n_ev):
 
 
 @njit(**KERNEL)
-def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
+def _create(ti, tf, ta, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     nf = sc[SC_N_FREE]
     if nf <= 0:
         return -1
@@ -416,7 +440,7 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
     tf[i, F_COS] = 1.0   # θ = 0
     for a in range(10):
         tf[i, OP + 11 * a] = pf[PF_P0 + a]
-    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
+    _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i)
     n = sc[SC_N_LIVE]
     grid[pi[PI_G_LIVE] + n] = i
     ti[i, I_LIVEPOS] = n
@@ -428,8 +452,8 @@ def _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx, vy, reason, life, counts):
 
 
 @njit(**KERNEL)
-def _delete(ti, tf, grid, sc, pi, i, t, reason, life, counts):
-    _grid_remove(ti, grid, sc, pi, i)
+def _delete(ti, tf, ta, grid, sc, pi, i, t, reason, life, counts):
+    _grid_remove(ti, ta, grid, sc, pi, i)
     # the live list stays in track-id order (creation appends the newest id): close the gap
     glive = pi[PI_G_LIVE]
     n = sc[SC_N_LIVE] - 1
@@ -451,10 +475,10 @@ def _delete(ti, tf, grid, sc, pi, i, t, reason, life, counts):
 
 
 @njit(**KERNEL)
-def _promote(ti, tf, grid, sc, pi, pf, i, t, reason, life, counts):
+def _promote(ti, tf, ta, grid, sc, pi, pf, i, t, reason, life, counts):
     ti[i, I_STATUS] = VALID
     sc[SC_PROMOTED] += 1
-    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
+    _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i)
     _note_deadline(ti, tf, sc, pi, pf, i)
     _life_row(life, counts, t, ti[i, I_TID], K_PROMOTE, reason, tf[i, IX_X], tf[i, IX_Y],
               ti[i, I_NEV])
@@ -569,7 +593,7 @@ def _note_deadline(ti, tf, sc, pi, pf, i):
 
 
 @njit(**KERNEL)
-def _evaluate(ti, tf, grid, sc, pi, pf, t_now, life, counts):
+def _evaluate(ti, tf, ta, grid, sc, pi, pf, t_now, life, counts):
     """Timeout checks at tick ``t_now``; also recomputes the bound ``sc[SC_MIN_DEADLINE]``."""
     glive = pi[PI_G_LIVE]
     lo = NO_DEADLINE
@@ -578,7 +602,7 @@ def _evaluate(ti, tf, grid, sc, pi, pf, t_now, life, counts):
         i = grid[glive + k]
         reason = _timeout_check(ti, tf, pi, pf, i, t_now)
         if reason != 0:
-            _delete(ti, tf, grid, sc, pi, i, t_now, reason, life, counts)
+            _delete(ti, tf, ta, grid, sc, pi, i, t_now, reason, life, counts)
             continue
         d = _deadline(ti, tf, pi, pf, i)
         if d < lo:
@@ -658,7 +682,7 @@ def emit_samples(ti, tf, grid, sc, pi, t_tick, samples, counts):
 # ----------------------------------------------------------------------------- verdicts
 
 @njit(**KERNEL)
-def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, counts):
+def _apply_verdict(ti, tf, ta, grid, sc, pi, pf, slot, track_id, prob, t_now, life, counts):
     """Push one verdict into a track's FIFO and apply the decision rules.
 
     Returns 0 (stale: the track is gone), 1 (recorded), 2 (promoted), 3 (deleted).
@@ -685,20 +709,20 @@ def _apply_verdict(ti, tf, grid, sc, pi, pf, slot, track_id, prob, t_now, life, 
         tot += ti[i, OV + j]
     if ti[i, I_STATUS] == VALID:
         if tot == 0:
-            _delete(ti, tf, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
+            _delete(ti, tf, ta, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
             return 3
         return 1
     if tot == B:
-        _promote(ti, tf, grid, sc, pi, pf, i, t_now, R_CLASSIFIER_ACCEPT, life, counts)
+        _promote(ti, tf, ta, grid, sc, pi, pf, i, t_now, R_CLASSIFIER_ACCEPT, life, counts)
         return 2
     if (pi[PI_REJECT_MAJORITY] and 2 * tot <= B) or tot == 0:
-        _delete(ti, tf, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
+        _delete(ti, tf, ta, grid, sc, pi, i, t_now, R_CLASSIFIER_REJECT, life, counts)
         return 3
     return 1
 
 
 @njit(**KERNEL)
-def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
+def apply_verdicts(ti, tf, ta, grid, sc, pi, pf, ids, probs, t_now, life, counts):
     """Apply many verdicts in order (slot lookup by track id over the live list)."""
     glive = pi[PI_G_LIVE]
     for j in range(ids.shape[0]):
@@ -709,7 +733,7 @@ def apply_verdicts(ti, tf, grid, sc, pi, pf, ids, probs, t_now, life, counts):
             if ti[i, I_TID] == tid:
                 slot = i
                 break
-        _apply_verdict(ti, tf, grid, sc, pi, pf, slot, tid, probs[j], t_now, life, counts)
+        _apply_verdict(ti, tf, ta, grid, sc, pi, pf, slot, tid, probs[j], t_now, life, counts)
 
 
 # ----------------------------------------------------------------------------- per-track work
@@ -780,7 +804,7 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
 
 
 @njit(inline='always', **KERNEL)
-def _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sigma, t):
+def _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sigma, t):
     """Bookkeeping after a predict or predict+update of slot ``i`` with one event.
 
     Adds the event to the patch (centred on the post-filter position), counts it, refreshes
@@ -812,7 +836,7 @@ def _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sigma, t):
     reason = _state_check(tf, pi, pf, i)
     if reason != 0:
         return reason
-    _refresh_gate(ti, tf, grid, sc, pi, pf, i)
+    _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i)
     buffered = pi[PI_RULE_BUFFERED] != 0
     if pi[PI_RULE_MODE] and not buffered and ti[i, I_STATUS] == CANDIDATE and \
             _rule_holds(ti, tf, pi, pf, i):
@@ -855,7 +879,7 @@ def _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc):
 # ----------------------------------------------------------------------------- driver
 
 @njit(**KERNEL)
-def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, grid,
+def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta, grid,
                sae_t, sae_init, flow, flow_set, sc, pi, pf,
                samples, life, reqs, patches, assign, assign_offset, counts, matched):
     """Process events ``start:stop`` of the given columns.
@@ -881,7 +905,6 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
     glive = pi[PI_G_LIVE]
     pre2 = pf[PF_PREGATE] * pf[PF_PREGATE]
     young2 = pf[PF_YOUNG_R] * pf[PF_YOUNG_R]
-    young_ev = pi[PI_YOUNG_EVENTS]
     gate_thr = pf[PF_GATE_THR]
     cand_thr = pf[PF_CAND_THR]
     gate_euclid = pi[PI_GATE_EUCLID] != 0
@@ -914,7 +937,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                     if cap_l - counts[C_LIFE] < sc[SC_N_LIVE] + 8:
                         counts[3] = STOP_LIFE_FULL
                         return k
-                    _evaluate(ti, tf, grid, sc, pi, pf, ne, life, counts)
+                    _evaluate(ti, tf, ta, grid, sc, pi, pf, ne, life, counts)
                 if sc[SC_N_LIVE] == 0:
                     sc[SC_NEXT_EVAL] = (t // eval_us + 1) * eval_us
                 else:
@@ -975,11 +998,14 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                     continue
                 i = grid[overflow]
             while i >= 0:
-                rx = ex - sig * tf[i, IX_DX] - tf[i, IX_X]
-                ry = ey - sig * tf[i, IX_DY] - tf[i, IX_Y]
+                # everything but the Euclidean gate reads the track's mirror line only
+                rx = ex - sig * ta[i, A_DX] - ta[i, A_X]
+                ry = ey - sig * ta[i, A_DY] - ta[i, A_Y]
                 d2 = rx * rx + ry * ry
-                st = ti[i, I_STATUS]
-                if st == VALID:
+                link = int(ta[i, A_LINK])
+                kind = link & 3
+                is_valid = kind == KIND_VALID
+                if is_valid:
                     if d2 < best_vd or (d2 == best_vd and ti[i, I_TID] < ti[best_v, I_TID]):
                         best_vd = d2
                         best_v = i
@@ -987,7 +1013,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                     best_cd = d2
                     best_c = i
                 if d2 <= pre2:
-                    if st == VALID:
+                    if is_valid:
                         if gate_euclid:
                             g = math.exp(-pf[PF_EUC_ALPHA] * (t - ti[i, I_TLAST]) * 1e-6)
                             r = g * tf[i, F_ER] + (1.0 - g) * 2.5 * max(tf[i, IX_L1], tf[i, IX_L2])
@@ -996,23 +1022,23 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                             tf[i, F_ER] = r
                             hit = d2 < r * r
                         else:
-                            m = tf[i, F_GA] * rx * rx + 2.0 * tf[i, F_GB] * rx * ry + \
-                                tf[i, F_GC] * ry * ry
+                            m = ta[i, A_GA] * rx * rx + 2.0 * ta[i, A_GB] * rx * ry + \
+                                ta[i, A_GC] * ry * ry
                             hit = m < gate_thr
                         if hit and nv < mm:
                             matched[nv] = i
                             nv += 1
                     elif nv == 0:
-                        if ti[i, I_NEV] > young_ev:
-                            m = tf[i, F_GA] * rx * rx + 2.0 * tf[i, F_GB] * rx * ry + \
-                                tf[i, F_GC] * ry * ry
+                        if kind == KIND_CANDIDATE:
+                            m = ta[i, A_GA] * rx * rx + 2.0 * ta[i, A_GB] * rx * ry + \
+                                ta[i, A_GC] * ry * ry
                             hit = m < cand_thr
                         else:
                             hit = d2 < young2
                         if hit and nc < mm:
                             matched[mm + nc] = i
                             nc += 1
-                i = ti[i, I_NXT]
+                i = link >> 2
 
         if refresh == 2:
             # global nearest: every live track, no distance limit (reference behaviour)
@@ -1074,20 +1100,20 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                         sc[SC_COASTED] += 1
                     else:
                         _update(ti, tf, pi, pf, i, ex, ey, sig)
-                act = _touch(ti, tf, grid, sc, pi, pf, i, ex, ey, sig, t)
+                act = _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t)
                 if act > 0:
-                    _delete(ti, tf, grid, sc, pi, i, t, act, life, counts)
+                    _delete(ti, tf, ta, grid, sc, pi, i, t, act, life, counts)
                     continue
                 _note_deadline(ti, tf, sc, pi, pf, i)
                 if act == -1:
-                    _promote(ti, tf, grid, sc, pi, pf, i, t, R_RULE_ACCEPT, life, counts)
+                    _promote(ti, tf, ta, grid, sc, pi, pf, i, t, R_RULE_ACCEPT, life, counts)
                 else:
                     if act == -2 or act == -4:
                         _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc)
                         produced = True
                     if act == -3 or act == -4:
                         ok = _rule_holds(ti, tf, pi, pf, i)
-                        _apply_verdict(ti, tf, grid, sc, pi, pf, i, ti[i, I_TID],
+                        _apply_verdict(ti, tf, ta, grid, sc, pi, pf, i, ti[i, I_TID],
                                        1.0 if ok else 0.0, t, life, counts)
         else:
             sc[SC_UNASSOCIATED] += 1
@@ -1110,7 +1136,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, gri
                             if pi[PI_INIT_FLOW_VEL]:
                                 vx0 = fvx * pf[PF_INIT_SPEED]
                                 vy0 = fvy * pf[PF_INIT_SPEED]
-                            _create(ti, tf, grid, sc, pi, pf, t, ex, ey, vx0, vy0, R_DETECTED,
+                            _create(ti, tf, ta, grid, sc, pi, pf, t, ex, ey, vx0, vy0, R_DETECTED,
                                     life, counts)
 
         # 4. nearest-track clock refresh (reference §6.4), without propagating the state

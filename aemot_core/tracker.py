@@ -24,7 +24,8 @@ from aemot_core.config import AemotConfig
 from aemot_core.detector import make_detector_maps
 from aemot_core.errors import ConfigError, InputError
 from aemot_core.outputs import (
-    LIFECYCLE_DTYPE, PATCH_REQUEST_DTYPE, PATCH_SIZE, SAMPLE_DTYPE, Reason, TrackStatus,
+    LIFECYCLE_DTYPE, PATCH_REQUEST_DTYPE, PATCH_SIZE, SAMPLE_DTYPE, Reason, TrackStatus, concat_rows,
+    copy_rows,
 )
 from aemot_core.tracks import (
     SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS, SC_EVENT_INDEX, SC_LAST_T,
@@ -78,9 +79,9 @@ class TrackUpdates:
             return parts[0]
         assigns = [p.assignments for p in parts if p.assignments is not None]
         return TrackUpdates(
-            samples=np.concatenate([p.samples for p in parts]),
-            lifecycle=np.concatenate([p.lifecycle for p in parts]),
-            requests=np.concatenate([p.requests for p in parts]),
+            samples=concat_rows([p.samples for p in parts], SAMPLE_DTYPE),
+            lifecycle=concat_rows([p.lifecycle for p in parts], LIFECYCLE_DTYPE),
+            requests=concat_rows([p.requests for p in parts], PATCH_REQUEST_DTYPE),
             patches=np.concatenate([p.patches for p in parts]),
             assignments=np.concatenate(assigns) if assigns else None,
             n_events=sum(p.n_events for p in parts),
@@ -88,6 +89,13 @@ class TrackUpdates:
 
 
 _COAST = {'off': 0, 'overlap': 1, 'converging': 2}
+
+# shared empty outputs (read-only, so that no caller can be surprised by the sharing)
+_NO_LIFE = np.zeros(0, LIFECYCLE_DTYPE)
+_NO_REQUESTS = np.zeros(0, PATCH_REQUEST_DTYPE)
+_NO_PATCHES = np.zeros((0, PATCH_SIZE, PATCH_SIZE), np.float32)
+for _a in (_NO_LIFE, _NO_REQUESTS, _NO_PATCHES):
+    _a.flags.writeable = False
 
 
 def make_kparams(cfg: AemotConfig, width: int, height: int) -> tuple[K.KParams, np.ndarray]:
@@ -282,7 +290,7 @@ class Tracker:
             self._counts[:] = 0
             b = self._bank
             new_pos = K.run_events(cols.x, cols.y, cols.p, cols.t, pos, stop, stop_on_request,
-                                   b.ti, b.tf, b.grid, *self._maps, self._sc, self._pi, self._pf,
+                                   b.ti, b.tf, b.ta, b.grid, *self._maps, self._sc, self._pi, self._pf,
                                    self._samples, self._life, self._reqs, self._patches,
                                    assign, start, self._counts, self._matched)
             parts.append(self._drain())
@@ -299,9 +307,13 @@ class Tracker:
     def _drain(self) -> TrackUpdates:
         ns, nl, nr = (int(c) for c in self._counts[:3])
         # rows come out by tick, and by track id within a tick (the live list is kept in id order)
-        samples = self._samples[:ns].copy()
-        return TrackUpdates(samples=samples, lifecycle=self._life[:nl].copy(),
-                            requests=self._reqs[:nr].copy(), patches=self._patches[:nr].copy())
+        if nl == 0 and nr == 0:  # the common case: empty arrays are not copied
+            return TrackUpdates(samples=copy_rows(self._samples[:ns]), lifecycle=_NO_LIFE,
+                                requests=_NO_REQUESTS, patches=_NO_PATCHES)
+        return TrackUpdates(samples=copy_rows(self._samples[:ns]),
+                            lifecycle=copy_rows(self._life[:nl]),
+                            requests=copy_rows(self._reqs[:nr]),
+                            patches=self._patches[:nr].copy())
 
     # ------------------------------------------------------------------ verdicts
     def apply_verdicts(self, track_ids, probabilities) -> TrackUpdates:
@@ -324,7 +336,7 @@ class Tracker:
         t_now = self.t_us if self.t_us is not None else 0
         self._counts[:] = 0
         b = self._bank
-        K.apply_verdicts(b.ti, b.tf, b.grid, self._sc, self._pi, self._pf, ids, probs, t_now,
+        K.apply_verdicts(b.ti, b.tf, b.ta, b.grid, self._sc, self._pi, self._pf, ids, probs, t_now,
                          self._life, self._counts)
         return TrackUpdates(lifecycle=self._life[: int(self._counts[1])].copy())
 

@@ -88,19 +88,40 @@ N_TF_FIXED = ORING
 # the verdict FIFO lives in ``ti`` after the scalar columns
 OV = N_TI
 
+# columns of the association mirror ``ta`` (float64, one 64-byte cache line per track): all
+# that the per-event grid walk reads of a track, including the cell-list link. Written by
+# ``kernel._refresh_gate`` (which runs after every change of a track's position, polarity
+# offset, gate, status or event count) and by the grid list operations. The same values sit
+# in ``tf`` / ``ti``, but a ``tf`` row is ~8.5 KB (EKF row, patch, ring): on a crowded scene
+# reading them there cost several cache and TLB misses per visited track.
+A_X = 0          # px, centre
+A_Y = 1
+A_DX = 2         # px, polarity offset Δ
+A_DY = 3
+A_GA = 4         # gate quadratic form (= F_GA, F_GB, F_GC)
+A_GB = 5
+A_GC = 6
+A_LINK = 7       # 4 * (next slot in the cell list, = I_NXT) + gate kind (KIND_*), as a float
+N_TA = 8
+KIND_YOUNG = 0       # young candidate: fixed radius
+KIND_CANDIDATE = 1   # candidate gate
+KIND_VALID = 2       # valid gate
+
 
 class TrackBank(NamedTuple):
-    """Per-track state in three arrays (N = capacity, L = ring length, B = verdict buffer size).
+    """Per-track state in four arrays (N = capacity, L = ring length, B = verdict buffer size).
 
     numba reference-counts every array passed to a function call, at every call: a helper
     taking fourteen arrays costs ~0.2 µs a call. So per-track state is packed into one int64
     table ``ti`` (columns ``I_*``, then the verdict FIFO at ``OV``), one float64 table ``tf``
-    (EKF row, then ``F_*``, the patch at ``OPATCH`` and the ring at ``ORING``), and one int64
+    (EKF row, then ``F_*``, the patch at ``OPATCH`` and the ring at ``ORING``), the
+    association mirror ``ta`` (columns ``A_*``, one cache line per track) and one int64
     ``grid`` vector (cell heads, free stack, live list). The properties below are views.
     """
 
     ti: np.ndarray     # int64 (N, N_TI + B)
     tf: np.ndarray     # float64 (N, ORING + 2 L)
+    ta: np.ndarray     # float64 (N, N_TA), 64-byte aligned
     grid: np.ndarray   # int64 (n_cells + 1 + 2 N,)
     n_cells: int
 
@@ -175,10 +196,15 @@ def make_track_bank(capacity: int, ring_len: int, buffer_size: int, width: int, 
     ti[:, I_LIVEPOS] = -1
     tf = np.zeros((n, ORING + 2 * ring_len), np.float64)
     tf[:, F_DTMEAN] = -1.0
+    # the mirror starts on a cache-line boundary, so that each row is exactly one line
+    raw = np.zeros(n * N_TA + 8, np.float64)
+    skip = (-raw.ctypes.data % 64) // 8
+    ta = raw[skip: skip + n * N_TA].reshape(n, N_TA)
+    ta[:, A_LINK] = -4.0  # no next slot
     grid = np.full(n_cells + 1 + 2 * n, -1, np.int64)
     # free stack (pop from the end: slot 0 is used first)
     grid[n_cells + 1: n_cells + 1 + n] = np.arange(n - 1, -1, -1, dtype=np.int64)
-    return TrackBank(ti=ti, tf=tf, grid=grid, n_cells=n_cells)
+    return TrackBank(ti=ti, tf=tf, ta=ta, grid=grid, n_cells=n_cells)
 
 
 def make_scalars(capacity: int) -> np.ndarray:
