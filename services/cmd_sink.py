@@ -16,6 +16,7 @@ from aemot_core.errors import AemotError
 from services.common.logs import setup_logging
 from services.common.runtime import cli_exit, run_service
 from services.common.transport import transport_options
+from services.sink.writers import PART_ROW_GROUPS
 
 
 @click.command(name="sink", context_settings={"help_option_names": ["-h", "--help"]})
@@ -35,6 +36,10 @@ from services.common.transport import transport_options
               help="Start a new file part after this many seconds.")
 @click.option("--flush-s", default=1.0, show_default=True,
               type=click.FloatRange(min=0, min_open=True), help="Parquet row-group period.")
+@click.option("--part-row-groups", default=PART_ROW_GROUPS, show_default=True,
+              type=click.IntRange(1),
+              help="Start a new Parquet part after this many row groups (the open part's "
+                   "footer metadata, ~15 KB a row group, is held in memory until it closes).")
 @click.option("--summary-s", default=5.0, show_default=True,
               type=click.FloatRange(min=0, min_open=True), help="Live summary period.")
 @click.option("--stall-s", default=5.0, show_default=True,
@@ -48,8 +53,8 @@ from services.common.transport import transport_options
 @transport_options("sink")
 def command(out_dir: Path, camera: str, site_filter: str | None, formats: tuple[str, ...],
             valid_only: bool, no_lifecycle: bool, rotate_rows: int | None,
-            rotate_s: float | None, flush_s: float, summary_s: float, stall_s: float,
-            exit_on_eos: int,
+            rotate_s: float | None, flush_s: float, part_row_groups: int, summary_s: float,
+            stall_s: float, exit_on_eos: int,
             summary_json: Path | None, transport: Any, site: str, instance_id: str,
             verbose: int, log_format: str) -> None:
     """Write track streams from zenoh to files (tracks.csv contract, Parquet)."""
@@ -60,7 +65,8 @@ def command(out_dir: Path, camera: str, site_filter: str | None, formats: tuple[
         cfg = SinkConfig(camera=camera, site_filter=site_filter, out_dir=out_dir,
                          formats=tuple(formats) or ("csv",), valid_only=valid_only,
                          lifecycle=not no_lifecycle, rotate_rows=rotate_rows, rotate_s=rotate_s,
-                         flush_s=flush_s, summary_s=summary_s, stall_s=stall_s,
+                         flush_s=flush_s, part_row_groups=part_row_groups,
+                         summary_s=summary_s, stall_s=stall_s,
                          exit_on_eos=exit_on_eos)
     except (AemotError, ValueError) as e:
         raise click.UsageError(str(e)) from e

@@ -39,7 +39,8 @@ from schemas.codec import Decoder
 from schemas.messages import EndOfStream, LifecycleUpdate, TrackUpdate
 from services.common.flow import Acker
 from services.common.runtime import CheckFailed, ServiceRuntime
-from services.sink.writers import CsvStreamWriter, ParquetStreamWriter, recover
+from services.common.samples import UniformSample
+from services.sink.writers import PART_ROW_GROUPS, CsvStreamWriter, ParquetStreamWriter, recover
 
 log = logging.getLogger(__name__)
 
@@ -58,9 +59,46 @@ class SinkConfig(BaseModel):
     rotate_rows: int | None = Field(None, ge=1, description="New file part after this many rows.")
     rotate_s: float | None = Field(None, gt=0, description="New file part after this many seconds.")
     flush_s: float = Field(1.0, gt=0, description="Parquet row-group flush period.")
+    part_row_groups: int = Field(PART_ROW_GROUPS, ge=1, description="Close a Parquet part after this many row groups (the open part's footer metadata is held in memory, ~15 KB per row group).")
     summary_s: float = Field(5.0, gt=0, description="Live summary period (log line).")
     exit_on_eos: int = Field(0, ge=0, description="Exit after this many streams ended (0 = run until stopped).")
     stall_s: float = Field(5.0, gt=0, description="Report a stream as stalled (status unhealthy) after this long without a message.")
+
+
+class DistinctIds:
+    """Number of distinct track ids seen, in memory bounded by the ids of the recent past.
+
+    A live track has a sample row every ``sample_us`` of event time and ids are never reused,
+    so an id without a row in the last ``generation`` rows belongs to a deleted track: only the
+    ids seen in the last one or two generations are held (a set of every id ever seen grows
+    without bound on an endless stream).
+
+    Parameters
+    ----------
+    generation : int
+        Rows per generation; far above the number of tracks alive at once.
+    """
+
+    def __init__(self, generation: int = 1_000_000) -> None:
+        self.generation = generation
+        self.count = 0
+        self._new: set[int] = set()
+        self._old: set[int] = set()
+        self._rows = 0
+
+    def update(self, ids: np.ndarray, rows: int) -> None:
+        """Account ``ids`` (the ids of a message) and ``rows`` (its row count)."""
+        if ids.size:
+            fresh = set(np.unique(ids).tolist()) - self._new
+            self.count += len(fresh - self._old)
+            self._new |= fresh
+        self._rows += rows
+        if self._rows >= self.generation:
+            self._old, self._new = self._new, set()
+            self._rows = 0
+
+    def __len__(self) -> int:
+        return self.count
 
 
 @dataclass
@@ -78,12 +116,11 @@ class _Stream:
     eos: dict[str, EndOfStream] = field(default_factory=dict)
     gaps: int = 0
     lifecycle_kinds: Counter[str] = field(default_factory=Counter)
-    ids_valid: set[int] = field(default_factory=set)
+    ids_valid: DistinctIds = field(default_factory=DistinctIds)
     live_valid: int = 0
     live_candidates: int = 0
-    latency_ms: list[float] = field(default_factory=list)
-    lat_seen: int = 0
-    lat_stride: int = 1
+    #: event-to-track latencies of the whole run: a uniform subsample in bounded memory
+    latency_ms: UniformSample = field(default_factory=UniformSample)
     window_latency: list[float] = field(default_factory=list)
     window_rows: int = 0
     events_processed: int = 0
@@ -102,10 +139,10 @@ class _Stream:
         return all(k in self.eos for k in need)
 
 
-def _percentiles(values: list[float]) -> tuple[float, float]:
-    if not values:
+def _percentiles(values: Any) -> tuple[float, float]:
+    a = np.asarray(values, dtype=np.float64)
+    if not a.size:
         return float("nan"), float("nan")
-    a = np.asarray(values)
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
@@ -155,7 +192,8 @@ class Sink:
                 if "parquet" in cfg.formats:
                     ws.append(ParquetStreamWriter(directory, kind,
                                                   cfg.valid_only and kind == "tracks",
-                                                  cfg.rotate_rows, cfg.rotate_s, cfg.flush_s))
+                                                  cfg.rotate_rows, cfg.rotate_s, cfg.flush_s,
+                                                  cfg.part_row_groups))
                 writers[kind] = ws
             ackers = {kind: Acker(self.session, site, camera, kind, self.rt.instance_id, "sink")
                       for kind in kinds}
@@ -217,9 +255,8 @@ class Sink:
             rows = msg.rows()
             st.live_valid, st.live_candidates = msg.live_valid, msg.live_candidates
             st.events_processed = msg.events_processed
-            valid = rows["track_id"][rows["status"] == TrackStatus.VALID]
-            if valid.size:
-                st.ids_valid.update(np.unique(valid).tolist())
+            st.ids_valid.update(rows["track_id"][rows["status"] == TrackStatus.VALID],
+                                rows.shape[0])
             st.window_rows += rows.shape[0]
         else:
             assert isinstance(msg, LifecycleUpdate)
@@ -229,14 +266,7 @@ class Sink:
         if msg.src_stamp_ns:
             lat = (recv_ns - msg.src_stamp_ns) / 1e6
             if kind == "tracks":
-                # a uniform subsample of the whole run in bounded memory: keep every
-                # lat_stride-th value; when 200 k are held, drop every other one
-                st.lat_seen += 1
-                if st.lat_seen % st.lat_stride == 0:
-                    st.latency_ms.append(lat)
-                    if len(st.latency_ms) >= 200_000:
-                        st.latency_ms = st.latency_ms[1::2]
-                        st.lat_stride *= 2
+                st.latency_ms.add(lat)
                 st.window_latency.append(lat)
         for w in st.writers[kind]:
             w.write(rows)
@@ -314,7 +344,7 @@ class Sink:
                     w.close()
             for a in st.ackers.values():
                 a.close()
-            p50, p99 = _percentiles(st.latency_ms)
+            p50, p99 = _percentiles(st.latency_ms.values())
             out[f"{site}/{camera}"] = {
                 "directory": str(st.directory),
                 "samples": st.rows["tracks"], "lifecycle": st.rows.get("lifecycle", 0),
@@ -401,8 +431,8 @@ def main(cfg: SinkConfig, session: Any, stop: threading.Event, rt: ServiceRuntim
               "samples": sum(s["samples"] for s in streams.values()),
               "lifecycle": sum(s["lifecycle"] for s in streams.values()),
               "gaps": sum(s["gaps"] for s in streams.values()), "streams": streams}
-    lat = [x for st in sink.streams.values() for x in st.latency_ms]
-    p50, p99 = _percentiles(lat)
+    lat = [st.latency_ms.values() for st in sink.streams.values()]
+    p50, p99 = _percentiles(np.concatenate(lat) if lat else [])
     totals["latency_ms_p50"] = round(p50, 3)
     totals["latency_ms_p99"] = round(p99, 3)
     failures = [f for s in streams.values() for f in s["check_failures"]]

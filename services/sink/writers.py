@@ -5,10 +5,14 @@
   ``tracks.csv`` and ``lifecycle.csv``; with rotation (by rows and/or seconds) they are
   ``tracks-00000.csv``, ``tracks-00001.csv``, ... each with its header.
 * Parquet (for long runs) writes ``tracks-00000.parquet``, ... (always numbered): one row group per
-  flush (``flush_s``, or 65536 buffered rows), a new file per rotation. ``status`` is stored as a
-  string (``valid``/``candidate``) like in the CSV; lifecycle files carry ``event`` and ``reason``
-  as strings plus the numeric ``kind``/``reason_code``. Each file is closed (footer written) on
-  rotation and at exit.
+  flush (``flush_s``, or 65536 buffered rows), a new file per rotation and after at most
+  ``part_row_groups`` (:data:`PART_ROW_GROUPS`) row groups. ``status`` is stored as a string
+  (``valid``/``candidate``) like in the CSV; lifecycle files carry ``event`` and ``reason`` as
+  strings plus the numeric ``kind``/``reason_code``. Each file is closed (footer written) on
+  rotation and at exit. The row-group cap bounds memory on endless streams: pyarrow's open
+  ``ParquetWriter`` holds the metadata of every row group it wrote until it writes the footer
+  (measured: ~15 KB per row group of samples, ~8 KB of lifecycle rows; unrotated tracks and
+  lifecycle parts at one row group a second each grew the sink by ~1.4 MB/min in the soak).
 
 Crash safety (``kill -9`` of the sink; tested in ``tests/system/test_faults.py``): every row a
 writer accepted is in the OS before :meth:`write` returns (what the sink acknowledges and
@@ -51,6 +55,9 @@ from aemot_core.outputs import (
 )
 
 log = logging.getLogger(__name__)
+
+#: default cap of row groups per Parquet part (~2 MB of footer metadata held for samples)
+PART_ROW_GROUPS = 128
 
 _STATUS = {int(TrackStatus.CANDIDATE): "candidate", int(TrackStatus.VALID): "valid"}
 _KIND = {int(k): k.name.lower() for k in LifecycleKind}
@@ -203,12 +210,17 @@ class ParquetStreamWriter(_Rotating):
         Start a new file after this many rows / seconds.
     flush_s : float
         Write buffered rows as a row group at least this often.
+    part_row_groups : int
+        Start a new file after this many row groups (bounds the footer metadata held in
+        memory, see the module docstring).
     """
 
     def __init__(self, directory: Path, kind: str, valid_only: bool = False,
                  rotate_rows: int | None = None, rotate_s: float | None = None,
-                 flush_s: float = 1.0) -> None:
+                 flush_s: float = 1.0, part_row_groups: int = PART_ROW_GROUPS) -> None:
         super().__init__(rotate_rows, rotate_s)
+        if part_row_groups < 1:
+            raise ValueError(f"part_row_groups must be >= 1, got {part_row_groups}")
         import pyarrow as pa
 
         self._pa = pa
@@ -217,6 +229,8 @@ class ParquetStreamWriter(_Rotating):
         self.kind = kind
         self.valid_only = valid_only
         self.flush_s = flush_s
+        self.part_row_groups = part_row_groups
+        self.part_row_groups_written = 0
         self._buf: list[np.ndarray] = []
         self._buffered = 0
         self._last_flush = time.monotonic()
@@ -271,7 +285,7 @@ class ParquetStreamWriter(_Rotating):
         if self.kind == "tracks" and self.valid_only:
             rows = rows[rows["status"] == TrackStatus.VALID]
         if rows.shape[0]:
-            if self.due():
+            if self.due() or self.part_row_groups_written >= self.part_row_groups:
                 self._close_part()
                 self.next_part()
             if self._wal is None:
@@ -302,8 +316,13 @@ class ParquetStreamWriter(_Rotating):
             self.files.append(path)
         rows = np.concatenate(self._buf) if len(self._buf) > 1 else self._buf[0]
         self._writer.write_table(self._table(rows))
+        self.part_row_groups_written += 1
         self._buf.clear()
         self._buffered = 0
+        # pyarrow's default pool (mimalloc) keeps the pages of freed encoder buffers; measured
+        # over 10 simulated minutes of soak-rate rows: 13-20 MB resident and drifting up
+        # without this, 5-9 MB and flat with it (one call per row group, negligible time)
+        self._pa.default_memory_pool().release_unused()
 
     def _close_part(self) -> None:
         """Flush, write the footer, drop the journal (the part is complete)."""
@@ -311,6 +330,7 @@ class ParquetStreamWriter(_Rotating):
         if self._writer is not None:
             self._writer.close()
             self._writer = None
+        self.part_row_groups_written = 0
         if self._wal is not None:
             self._wal.close()
             self._wal.path.unlink(missing_ok=True)

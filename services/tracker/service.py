@@ -56,11 +56,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from aemot_core.errors import AemotError, ConfigError
 from aemot_core.events import EVENT_DTYPE
+from aemot_core.outputs import SAMPLE_DTYPE, concat_rows, copy_rows
 from schemas import keys
 from schemas.codec import Decoder, encode, encode_lifecycle, encode_track_update
 from schemas.messages import ENCODING_SCHEMA, EndOfStream, EventBatch
 from services.common.flow import Acker, CreditGate
 from services.common.runtime import CheckFailed, ServiceRuntime, load_factory
+from services.common.samples import RecentSample
 from services.tracker.dispatch import Dispatcher, Result
 from aemot_core.runner import step_windows
 
@@ -215,7 +217,7 @@ class TrackerService:
         self._n_buffered = 0
         self._stamp_pending = 0
         self._last_publish = time.monotonic()
-        self.publish_lat_ms: list[float] = []
+        self.publish_lat_ms = RecentSample(100_000)   # newest ingest-to-publish latencies
         # core / verdict state
         self.tracker: Any = None
         self.stream: _Stream | None = None
@@ -350,7 +352,7 @@ class TrackerService:
     def _out_ids(self, rows: np.ndarray) -> np.ndarray:
         """Rows with the stream's track-id offset applied (internal ids stay the core's)."""
         if self.id_offset:
-            rows = rows.copy()
+            rows = copy_rows(rows)
             rows["track_id"] += self.id_offset
         m = int(rows["track_id"].max())
         if m > self.max_id_out:
@@ -414,7 +416,8 @@ class TrackerService:
         self._last_publish = now
         if not self._n_buffered:
             return
-        samples = np.concatenate(self._samples) if len(self._samples) != 1 else self._samples[0]
+        samples = concat_rows(self._samples, SAMPLE_DTYPE) if len(self._samples) != 1 \
+            else self._samples[0]
         self._samples = []
         self._n_buffered = 0
         tr = self.tracker
@@ -433,9 +436,7 @@ class TrackerService:
             self.seq_tracks += 1
             self.rows_tracks += part.shape[0]
         if stamp:
-            self.publish_lat_ms.append((time.time_ns() - stamp) / 1e6)
-            if len(self.publish_lat_ms) > 100_000:
-                del self.publish_lat_ms[:50_000]
+            self.publish_lat_ms.add((time.time_ns() - stamp) / 1e6)
         self._stamp_pending = 0
         self.counters["samples"] = self.rows_tracks
 
@@ -778,8 +779,8 @@ class TrackerService:
             lag = np.concatenate(self._lags)
             out["verdict_lag_events_p50"] = int(np.percentile(lag, 50))
             out["verdict_lag_events_p99"] = int(np.percentile(lag, 99))
-        if self.publish_lat_ms:
-            a = np.asarray(self.publish_lat_ms)
+        if len(self.publish_lat_ms):
+            a = self.publish_lat_ms.values()
             out["ingest_to_publish_ms_p50"] = round(float(np.percentile(a, 50)), 3)
             out["ingest_to_publish_ms_p99"] = round(float(np.percentile(a, 99)), 3)
         return out
