@@ -878,7 +878,7 @@ def _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc):
 
 # ----------------------------------------------------------------------------- driver
 
-@njit(**KERNEL)
+@njit(nogil=True, **KERNEL)
 def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta, grid,
                sae_t, sae_init, flow, flow_set, sc, pi, pf,
                samples, life, reqs, patches, assign, assign_offset, counts, matched):
