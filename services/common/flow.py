@@ -87,8 +87,10 @@ class CreditGate:
         self.joined = 0
         self.left = 0
         self._site = site
+        # on zenoh's receive thread (indirect=False): an ack per consumer batch, no thread hop
         self._sub = session.declare_subscriber(
-            keys.ack_key(site, camera, stream, "*"), self._on_ack)
+            keys.ack_key(site, camera, stream, "*"),
+            zenoh.handlers.Callback(self._on_ack, indirect=False))
         self._alive = session.liveliness().declare_subscriber(
             keys.alive_key(site, "*", "*"), self._on_alive)
         self._zenoh = zenoh
