@@ -39,7 +39,7 @@ from aemot_core.ekf import (
 )
 from aemot_core.outputs import PATCH_SIZE
 from aemot_core.tracks import (
-    F_COS, F_DTMEAN, F_ER, F_GA, F_S1, F_S2, F_SIN, F_THC, F_GB, F_GC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
+    F_COS, F_DTMEAN, F_ER, F_S1, F_S2, F_SIN, F_THC, F_GR, I_CELL, I_LIVEPOS, I_NEV, I_NSINCE, I_NXT, I_PN,
     I_PRV, I_CROWDED, I_PTAU, I_RCOUNT, I_REQSEQ, I_RHEAD, I_STATUS, I_TCREATED, I_TID, I_TLAST, I_VCOUNT,
     I_VHEAD, COARSE, OPATCH, ORING, OV, SC_CREATED, SC_DEL_BASE, SC_DELETED, SC_DETECT_ATTEMPTS,
     SC_EVENT_INDEX, SC_LAST_T, SC_N_FREE, SC_N_LIVE, SC_N_UNASSOC, SC_NEXT_EVAL, SC_NEXT_ID,
@@ -327,12 +327,9 @@ def _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i):
     else:
         i1 = 1.0 / l1
         i2 = 1.0 / l2
-    ga = c * c * i1 + s * s * i2
-    gb = c * s * (i1 - i2)
-    gc = s * s * i1 + c * c * i2
-    tf[i, F_GA] = ga
-    tf[i, F_GB] = gb
-    tf[i, F_GC] = gc
+    ta[i, A_GA] = c * c * i1 + s * s * i2
+    ta[i, A_GB] = c * s * (i1 - i2)
+    ta[i, A_GC] = s * s * i1 + c * c * i2
     lmax = max(l1, l2)
     if ti[i, I_STATUS] == VALID:
         kind = KIND_VALID
@@ -359,14 +356,11 @@ def _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i):
     tf[i, F_GR] = r
     px = tf[i, IX_X]
     py = tf[i, IX_Y]
-    # the association mirror (one cache line; see tracks.OA)
+    # the rest of the association mirror (tracks.A_*; the link is written below)
     ta[i, A_X] = px
     ta[i, A_Y] = py
     ta[i, A_DX] = dx
     ta[i, A_DY] = dy
-    ta[i, A_GA] = ga
-    ta[i, A_GB] = gb
-    ta[i, A_GC] = gc
     cell = pi[PI_CELL_PX]
     ncx = pi[PI_NCX]
     ncy = pi[PI_NCY]

@@ -71,17 +71,14 @@ N_TI = 18
 # columns of the per-track float64 table ``tf`` (one row per track): the EKF row of
 # :mod:`aemot_core.ekf` (state, covariance, scratch) followed by the track's other floats.
 F_DTMEAN = ROW_LEN + 0   # s, EMA of the inter-event time; < 0 = unset
-F_GA = ROW_LEN + 1       # gate quadratic form e'Me: M11
-F_GB = ROW_LEN + 2       # M12
-F_GC = ROW_LEN + 3       # M22
-F_GR = ROW_LEN + 4       # px, bounding radius of the gate + |Δ|
-F_ER = ROW_LEN + 5       # px, dynamic Euclidean radius (gate = 'euclidean')
-F_S1 = ROW_LEN + 6       # px², Σ u_j1² over the ring entries the next update's G uses
-F_S2 = ROW_LEN + 7       # px², Σ u_j2² (running sums, recomputed exactly at every wrap)
-F_COS = ROW_LEN + 8      # cos θ_c, sin θ_c, θ_c: the orientation whose cos/sin are known
-F_SIN = ROW_LEN + 9
-F_THC = ROW_LEN + 10
-OPATCH = ROW_LEN + 11    # intensity patch J, 28 x 28 row-major
+F_GR = ROW_LEN + 1       # px, bounding radius of the gate + |Δ| (the gate form is in ``ta``)
+F_ER = ROW_LEN + 2       # px, dynamic Euclidean radius (gate = 'euclidean')
+F_S1 = ROW_LEN + 3       # px², Σ u_j1² over the ring entries the next update's G uses
+F_S2 = ROW_LEN + 4       # px², Σ u_j2² (running sums, recomputed exactly at every wrap)
+F_COS = ROW_LEN + 5      # cos θ_c, sin θ_c, θ_c: the orientation whose cos/sin are known
+F_SIN = ROW_LEN + 6
+F_THC = ROW_LEN + 7
+OPATCH = ROW_LEN + 8     # intensity patch J, 28 x 28 row-major
 ORING = OPATCH + PATCH_SIZE * PATCH_SIZE   # ring buffer: (u1², u2²) pairs
 N_TF_FIXED = ORING
 
@@ -91,16 +88,17 @@ OV = N_TI
 # columns of the association mirror ``ta`` (float64, one 64-byte cache line per track): all
 # that the per-event grid walk reads of a track, including the cell-list link. Written by
 # ``kernel._refresh_gate`` (which runs after every change of a track's position, polarity
-# offset, gate, status or event count) and by the grid list operations. The same values sit
-# in ``tf`` / ``ti``, but a ``tf`` row is ~8.5 KB (EKF row, patch, ring): on a crowded scene
-# reading them there cost several cache and TLB misses per visited track.
+# offset, gate, status or event count) and by the grid list operations. Position, offset and
+# link are copies of ``tf`` / ``ti`` values, but a ``tf`` row is ~8.5 KB (EKF row, patch,
+# ring): on a crowded scene reading them there cost several cache and TLB misses per visited
+# track. The gate form e'Me is kept only here.
 A_X = 0          # px, centre
 A_Y = 1
 A_DX = 2         # px, polarity offset Δ
 A_DY = 3
-A_GA = 4         # gate quadratic form (= F_GA, F_GB, F_GC)
-A_GB = 5
-A_GC = 6
+A_GA = 4         # gate quadratic form e'Me: M11
+A_GB = 5         # M12
+A_GC = 6         # M22
 A_LINK = 7       # 4 * (next slot in the cell list, = I_NXT) + gate kind (KIND_*), as a float
 N_TA = 8
 KIND_YOUNG = 0       # young candidate: fixed radius

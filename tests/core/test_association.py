@@ -2,8 +2,8 @@
 
 Two levels:
 
-* the cached gate coefficients ``F_GA/F_GB/F_GC`` written by ``kernel._refresh_gate`` equal the
-  naive e'Λ⁻¹e / e'Λ⁻²e;
+* the cached gate coefficients ``ta[:, A_GA/A_GB/A_GC]`` written by ``kernel._refresh_gate``
+  equal the naive e'Λ⁻¹e / e'Λ⁻²e;
 * end to end: a valid track created by driving a blob through the public ``process`` path,
   then probe events placed where the two forms disagree; ``record_assignments`` says which
   probes the track took.
@@ -21,21 +21,21 @@ from aemot_core.events import make_events
 from aemot_core.outputs import TrackStatus
 from aemot_core.synthetic import Blob, scene
 from aemot_core.tracker import Tracker
-from aemot_core.tracks import F_GA, F_GB, F_GC, F_GR
+from aemot_core.tracks import A_GA, A_GB, A_GC, F_GR
 from tests.core import naive
 from tests.core.helpers import H, W, make_config, one_blob
 
 THR = 13.82
 
 
-def gate_from_cache(tf, i, rx, ry):
-    return tf[i, F_GA] * rx * rx + 2.0 * tf[i, F_GB] * rx * ry + tf[i, F_GC] * ry * ry
+def gate_from_cache(ta, i, rx, ry):
+    return ta[i, A_GA] * rx * rx + 2.0 * ta[i, A_GB] * rx * ry + ta[i, A_GC] * ry * ry
 
 
 @pytest.mark.parametrize("form", ["inverse", "inverse_squared"])
 def test_cached_gate_coefficients_match_naive(form):
     """For every live track at several points of a multi-blob stream, the quadratic form the
-    kernel caches in ``bank.tf[:, F_GA/F_GB/F_GC]`` (refreshed after every state change)
+    kernel caches in ``bank.ta[:, A_GA/A_GB/A_GC]`` (refreshed after every state change)
     equals naive.gate_value on the track's state (from the public snapshot); and the cached
     bounding radius F_GR contains the gate, so the grid cannot lose a match."""
     tr = Tracker(make_config(association={"mahalanobis_form": form}), W, H)
@@ -56,7 +56,7 @@ def test_cached_gate_coefficients_match_naive(form):
                 sigma = float(rng.choice([-1.0, 1.0]))
                 xi = x[0:2] + rng.normal(0, 4, 2)
                 rx, ry = xi - sigma * x[8:10] - x[0:2]
-                assert gate_from_cache(bank.tf, slot, rx, ry) == pytest.approx(
+                assert gate_from_cache(bank.ta, slot, rx, ry) == pytest.approx(
                     naive.gate_value(x, xi, sigma, form), rel=1e-9)
             lmax = max(x[4], x[5])
             thr = THR
