@@ -200,9 +200,8 @@ class TrackerService:
                                          cfg.max_pending_rows)
             rt.decoders.append(self.dispatcher.decoder)
             rt.defer(self.dispatcher.close)
-        # indirect=False: the callback runs on zenoh's receive thread, not in a Python thread
-        # fed by a channel (one thread wake-up and GIL hand-over less per batch: at 1000
-        # batches/s those hand-overs cost ~25 % of a core)
+        # indirect=False: the (short) callback runs on zenoh's receive thread, not in a Python
+        # thread fed by a channel: one thread wake-up and GIL hand-over less per batch
         self.sub = session.declare_subscriber(
             keys.events_key(site, cam), zenoh.handlers.Callback(self._on_sample, indirect=False))
         rt.defer(self.sub.undeclare)
