@@ -138,19 +138,9 @@ class CpuSampler(threading.Thread):
 
     def run(self) -> None:
         from services.cmd_status import query_status
-        from services.common.transport import TransportConfig, open_session
+        from soak import connect_to_hub
 
-        while "tracker" not in self.pipe.children and not self.done.is_set():
-            time.sleep(0.05)
-        session = None
-        for _ in range(200):  # the hub listens a moment after the tracker's spawn
-            try:
-                session = open_session(TransportConfig(connect=(self.pipe.hub,),
-                                                       listen=("tcp/127.0.0.1:0",)))
-                break
-            except Exception:  # noqa: BLE001 - retry until the hub listens
-                if self.done.wait(0.2):
-                    return
+        session = connect_to_hub(self.pipe, self.done, timeout_s=40.0)
         if session is None:
             return
         try:

@@ -175,6 +175,26 @@ def make_warped_scene(path: Path, source: Path, profile: list[tuple[float, float
 
 
 # ------------------------------------------------------------------------------- sampling
+def connect_to_hub(pipe: Any, done: threading.Event, timeout_s: float = 30.0) -> Any:
+    """A zenoh session connected to ``pipe``'s hub (the tracker listens there), or None.
+
+    Waits for the tracker's spawn, then retries until its port accepts (it opens a moment
+    after the spawn), for at most ``timeout_s``; None also when ``done`` is set meanwhile.
+    """
+    from services.common.transport import TransportConfig, open_session
+
+    while "tracker" not in pipe.children and not done.is_set():
+        time.sleep(0.05)
+    deadline = time.monotonic() + timeout_s
+    while not done.is_set():
+        try:
+            return open_session(TransportConfig(connect=(pipe.hub,), listen=("tcp/127.0.0.1:0",)))
+        except Exception:  # noqa: BLE001 - retry until the hub listens
+            if time.monotonic() > deadline or done.wait(0.2):
+                return None
+    return None
+
+
 def proc_sample(pid: int) -> dict[str, float] | None:
     """RSS (MB) and cumulative CPU seconds of one process, from /proc (None if gone)."""
     try:
@@ -241,21 +261,12 @@ class Sampler:
         from schemas import keys
         from schemas.codec import Decoder
         from services.cmd_status import query_status
-        from services.common.transport import TransportConfig, open_session
 
         self._dec = Decoder("soak-tracks")
-        while "tracker" not in self.pipe.children and not self._done.is_set():
-            time.sleep(0.1)
-        session = None
-        for _ in range(100):   # the tracker's listening port opens a moment after its spawn
-            try:
-                session = open_session(TransportConfig(connect=(self.pipe.hub,),
-                                                       listen=("tcp/127.0.0.1:0",)))
-                break
-            except Exception:  # noqa: BLE001 - retry until the hub listens
-                if self._done.wait(0.3):
-                    return
+        session = connect_to_hub(self.pipe, self._done)
         if session is None:
+            if self._done.is_set():
+                return
             raise RuntimeError(f"cannot connect to {self.pipe.hub}")
         sub = session.declare_subscriber(keys.tracks_key(self.site, self.camera),
                                          self._on_tracks)
