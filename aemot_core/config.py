@@ -228,6 +228,16 @@ class ValidationConfig(_Model):
         "the background rate (unassociated events per second per pixel, over the sensor) times "
         "its 2-sigma area 4 pi lambda1 lambda2: scale-free evidence that it is a compact source "
         "and not diffuse clutter or noise; 0 disables.")
+    rule_min_local_contrast: float = Field(
+        8.0, ge=0,
+        description="The rule also needs the track to stand out of its own surroundings: its "
+        "event rate per area (2-sigma ellipse 4 pi lambda1 lambda2) at least this many times the "
+        "rate per area of all events in a ring around it (between 2 lambda_max + 1 and "
+        "twice that, over the time the track emits 16 events). Scale- and rate-free: rejects blobs inside foliage or noise that only "
+        "look compact; 0 disables. Candidates only (a valid track on part of a large object has "
+        "the rest of the object around it); rule verdicts only (not classifier_and_rule). "
+        "Default 8 chosen on the tune recordings and the simulated swarm, garden, clutter, "
+        "people and traffic scenes (16 was better on clutter, worse on people and traffic).")
     rule_keep_contrast_fraction: float = Field(
         0.5, ge=0, le=1,
         description="A valid track keeps passing the rule's contrast test at this fraction of "
@@ -304,7 +314,7 @@ _V1: dict[str, Any] = {
     "association": {"mahalanobis_form": "inverse"},
     "management": {"timeouts": "fixed", "reacquire_ms": 0.0},
     "validation": {"rule_max_lambda_px": 3.0, "rule_max_pos_sd_fraction": 0.0,
-                   "rule_min_contrast": 0.0, "max_pixel_share": 1.0, "promotion": "fifo",
+                   "rule_min_contrast": 0.0, "rule_min_local_contrast": 0.0, "max_pixel_share": 1.0, "promotion": "fifo",
                    "rule_verdict_events": 20, "early_requests": False,
                    "rule_verdict_max_gap_ms": 0.0, "rule_keep_contrast_fraction": 1.0},
 }

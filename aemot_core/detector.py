@@ -63,6 +63,7 @@ class DetectorMaps(NamedTuple):
     flow: np.ndarray
     flow_set: np.ndarray
     tile_t: np.ndarray   # int64 (ceil(H / TILE_PX), ceil(W / TILE_PX)): µs of each tile's last detection attempt
+    act_t: np.ndarray    # int64 (H, W): µs of the pixel's last event of any kind (the rule's local contrast); 0 = none
 
 
 #: side (px) of the tiles whose detection attempts ``detector.tile_min_gap_ms`` spaces
@@ -78,6 +79,7 @@ def make_detector_maps(width: int, height: int) -> DetectorMaps:
         flow_set=np.zeros((height, width), dtype=np.uint8),
         tile_t=np.full(((height + TILE_PX - 1) // TILE_PX, (width + TILE_PX - 1) // TILE_PX),
                        -(1 << 62), dtype=np.int64),
+        act_t=np.zeros((height, width), dtype=np.int64),
     )
 
 

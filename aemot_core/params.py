@@ -276,6 +276,7 @@ PARAMS: tuple[Param, ...] = (
     _int("validation.rule_min_events"),
     _float("validation.rule_min_contrast"),
     _float("validation.rule_keep_contrast_fraction"),
+    _float("validation.rule_min_local_contrast"),
     _float("validation.max_pixel_share"),
     _flag("validation.promotion", "evidence"),
     _float("validation.evidence_promote"),

@@ -16,7 +16,7 @@ from aemot_core.kernel.codes import Count, Stop  # noqa: E402
 from aemot_core.kernel.management import _detect  # noqa: E402
 from aemot_core.kernel.ticks import LIFE_SLACK, _run_ticks, _tick_params  # noqa: E402
 from aemot_core.kernel.update import _update_matched  # noqa: E402
-from aemot_core.params import PI  # noqa: E402
+from aemot_core.params import PF, PI  # noqa: E402
 from aemot_core.tracks import SC  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def _room_for_event(pi, life, reqs, counts):
 
 @njit(nogil=True, **KERNEL)
 def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta, grid,
-               sae_t, sae_init, flow, flow_set, tile_t, sc, pi, pf,
+               sae_t, sae_init, flow, flow_set, tile_t, act_t, sc, pi, pf,
                samples, life, reqs, patches, assign, assign_offset, counts, matched, ages, seed):
     """Process events ``start:stop`` of the given columns.
 
@@ -51,7 +51,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta,
         Return right after an event that produced a patch request.
     ti, tf, ta, grid : arrays
         The track bank (:class:`aemot_core.tracks.TrackBank`), modified.
-    sae_t, sae_init, flow, flow_set, tile_t : arrays
+    sae_t, sae_init, flow, flow_set, tile_t, act_t : arrays
         The detector maps (:class:`aemot_core.detector.DetectorMaps`), modified.
     sc : int64 (SC_SIZE,)
         Stream scalars (:class:`aemot_core.tracks.SC`), modified.
@@ -76,6 +76,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta,
         The index one past the last event fully processed.
     """
     record = pi[PI.RECORD_ASSIGNMENTS] != 0
+    local = pf[PF.RULE_MIN_LOCAL_CONTRAST] > 0.0   # keep act_t for the rule's local contrast
     tp = _tick_params(pi)
     wp = _walk_params(pi, pf)
     counts[Count.STOP] = Stop.DONE
@@ -93,6 +94,8 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta,
         yi = ev_y[k]
         sig = 1.0 if ev_p[k] > 0 else -1.0
         k_global = sc[SC.EVENT_INDEX]
+        if local:
+            act_t[yi, xi] = t
         # 2. association: valid tracks first; candidates only while no valid track matched
         nm, base, nearest = _associate(ti, tf, ta, grid, sc, pi, pf, wp, xi, yi, sig, t,
                                        matched)
@@ -100,7 +103,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta,
             # 3. update the matched tracks, 4. manage each (patch, checks, promotion, requests)
             assigned, produced = _update_matched(ti, tf, ta, grid, sc, pi, pf, matched, base, nm,
                                                  float(xi), float(yi), sig, t, k_global, life,
-                                                 reqs, patches, counts)
+                                                 reqs, patches, counts, act_t)
         else:
             # 3'. unassociated: the detector may start a candidate
             assigned = 0

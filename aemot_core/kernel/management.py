@@ -474,7 +474,7 @@ def _state_check(tf, pi, pf, i):
 
 
 @njit(inline='always', **KERNEL)
-def _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sigma, t):
+def _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sigma, t, act_t):
     """Bookkeeping after a predict or predict + update of slot ``i`` with one event.
 
     Adds the event to the patch (centred on the post-filter position), counts it, checks the
@@ -504,7 +504,8 @@ def _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sigma, t):
     buffered = pi[PI.RULE_PROMOTION_BUFFERED] != 0
     candidate = ti[i, TI.STATUS] == TrackStatus.CANDIDATE
     if rule and not buffered and candidate and _promotable(ti, pf, i) and \
-            _rule_holds(ti, tf, sc, pi, pf, i):
+            _rule_holds(ti, tf, sc, pi, pf, i) and \
+            _stands_out_locally(ti, tf, pi, pf, act_t, i, t):
         return Touch.PROMOTE, 0
     nev = ti[i, TI.NEV]
     rule_due = False
@@ -528,15 +529,16 @@ def _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sigma, t):
 
 @njit(inline='always', **KERNEL)
 def _manage_touched(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t, k_global, life, reqs,
-                    patches, counts):
+                    patches, counts, act_t):
     """Manage slot ``i`` after it got an event: :func:`_touch`, then act on its answer.
 
     Delete (a failed state check), or lower the stream's deadline bound and then promote (the
-    immediate rule), emit a patch request and/or apply a rule verdict. Modifies what those
+    immediate rule), emit a patch request and/or apply a rule verdict. Reads ``act_t`` (every
+    pixel's last event) for the rule's local contrast. Modifies what those
     modify (the track, ``grid``, ``sc``, ``life`` / ``reqs`` / ``patches`` with ``counts``).
     Returns True when a patch request was written.
     """
-    act, reason = _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t)
+    act, reason = _touch(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t, act_t)
     if act == Touch.DELETE:
         _delete(ti, tf, ta, grid, sc, pi, i, t, reason, life, counts)
         return False
@@ -549,7 +551,8 @@ def _manage_touched(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t, k_global, l
         _request(ti, tf, pi, pf, i, t, k_global, reqs, patches, counts, sc)
         produced = True
     if act == Touch.VERDICT or act == Touch.REQUEST_AND_VERDICT:
-        ok = _rule_holds(ti, tf, sc, pi, pf, i)
+        ok = _rule_holds(ti, tf, sc, pi, pf, i) and \
+            _stands_out_locally(ti, tf, pi, pf, act_t, i, t)
         _apply_verdict(ti, tf, ta, grid, sc, pi, pf, i, ti[i, TI.TID], 1.0 if ok else 0.0, t,
                        life, counts, True)
     return produced
@@ -770,6 +773,64 @@ def _rule_holds(ti, tf, sc, pi, pf, i):
             and tf[i, IX_L1] < lam and tf[i, IX_L2] < lam
             and ti[i, TI.NEV] >= pi[PI.RULE_MIN_EVENTS]
             and math.sqrt(vx * vx + vy * vy) >= pf[PF.RULE_MIN_SPEED_PX_PER_S])
+
+
+#: the local contrast's window: the time the track takes to emit this many events
+LOCAL_WINDOW_EVENTS = 16
+#: the ring is sampled on a lattice of at most (2 x this + 1)² points (cost bound for big tracks)
+LOCAL_RING_SAMPLES = 8
+
+
+@njit(**KERNEL)
+def _stands_out_locally(ti, tf, pi, pf, act_t, i, t):
+    """Whether slot ``i`` is ``rule_min_local_contrast`` times denser than its surroundings.
+
+    Compares the track's events per second per pixel (1 / mean interval over its 2-sigma area
+    4 pi λ1 λ2 + a quarter pixel) with the events around it (of any track or none): the pixels
+    of ``act_t`` that fired within the last ``LOCAL_WINDOW_EVENTS`` mean intervals in the square ring between
+    half-sizes r = ceil(2 λmax + 1) and 2 r (sampled every ``2 r // LOCAL_RING_SAMPLES`` px,
+    so at most 17 x 17 reads). The mean interval cancels: the test is ``active x kappa
+    x area <= ring pixels x LOCAL_WINDOW_EVENTS``. Valid tracks always pass (one on part of a
+    large object, e.g. a walking person's torso, has the rest of the object in its ring). Pixel counts (not events) make the ring's rate a lower
+    bound, so a busy surrounding is underestimated, never overestimated. Reads ``ti[i]``,
+    ``tf[i]`` and ``act_t``; modifies nothing.
+    """
+    kappa = pf[PF.RULE_MIN_LOCAL_CONTRAST]
+    if kappa <= 0.0 or ti[i, TI.STATUS] == TrackStatus.VALID:
+        return True
+    dtm = tf[i, TF.DTMEAN]
+    if dtm <= 0.0:
+        return False
+    l1 = tf[i, IX_L1]
+    l2 = tf[i, IX_L2]
+    r_in = int(math.ceil(2.0 * max(l1, l2) + 1.0))
+    r_out = 2 * r_in
+    step = max(1, r_out // LOCAL_RING_SAMPLES)
+    window = LOCAL_WINDOW_EVENTS * dtm * 1e6   # µs, like the SAE
+    cx = int(math.floor(tf[i, IX_X] + 0.5))
+    cy = int(math.floor(tf[i, IX_Y] + 0.5))
+    w = pi[PI.WIDTH]
+    h = pi[PI.HEIGHT]
+    ring = 0
+    active = 0
+    for dy in range(-r_out, r_out + 1, step):
+        y = cy + dy
+        if y < 0 or y >= h:
+            continue
+        for dx in range(-r_out, r_out + 1, step):
+            if abs(dx) <= r_in and abs(dy) <= r_in:
+                continue
+            x = cx + dx
+            if x < 0 or x >= w:
+                continue
+            ring += 1
+            a = act_t[y, x]
+            if a != 0 and t - a < window:
+                active += 1
+    if ring == 0:
+        return True
+    area = 4.0 * math.pi * (l1 * l2 + 0.0625)
+    return active * kappa * area <= ring * LOCAL_WINDOW_EVENTS
 
 
 @njit(**KERNEL)

@@ -112,7 +112,7 @@ def _update(ti, tf, pi, pf, i, ex, ey, sigma):
 
 @njit(inline='always', **KERNEL)
 def _update_matched(ti, tf, ta, grid, sc, pi, pf, matched, base, nm, ex, ey, sig, t, k_global,
-                    life, reqs, patches, counts):
+                    life, reqs, patches, counts, act_t):
     """Give one event to the ``nm >= 1`` tracks it matched, in track-id order, and manage each.
 
     Exactly one match: EKF predict + update (predict-only for a crowded valid track when
@@ -121,7 +121,8 @@ def _update_matched(ti, tf, ta, grid, sc, pi, pf, matched, base, nm, ex, ey, sig
     (:func:`~aemot_core.kernel.management._manage_touched`: patch, counters, state checks,
     promotion, patch request, rule verdict).
 
-    Reads ``matched[base:base + nm]``. Modifies the touched tracks (``ti``, ``tf``, ``ta``,
+    Reads ``matched[base:base + nm]`` and ``act_t`` (every pixel's last event: the rule's
+    local contrast). Modifies the touched tracks (``ti``, ``tf``, ``ta``,
     ``grid``), ``sc`` (``UPDATES`` or ``PREDICT_ONLY``, ``COASTED`` and the management
     counters) and the ``life`` / ``reqs`` / ``patches`` buffers with ``counts``.
 
@@ -153,6 +154,6 @@ def _update_matched(ti, tf, ta, grid, sc, pi, pf, matched, base, nm, ex, ey, sig
             else:
                 _update(ti, tf, pi, pf, i, ex, ey, sig)
         if _manage_touched(ti, tf, ta, grid, sc, pi, pf, i, ex, ey, sig, t, k_global, life, reqs,
-                           patches, counts):
+                           patches, counts, act_t):
             produced = True
     return assigned, produced
