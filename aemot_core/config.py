@@ -278,6 +278,19 @@ class OutputConfig(_Model):
     record_assignments: bool = Field(False, description="Return, per event, the id of the track it updated.")
 
 
+class InputFilterConfig(_Model):
+    """Filters in front of the tracker for real sensors (:mod:`aemot_core.prefilter`); off by default."""
+
+    refractory_us: int = Field(
+        0, ge=0,
+        description="Drop an event when the same pixel (either polarity) had a kept event less "
+        "than this many µs ago; 0 = off.")
+    hot_pixel_rate_hz: float = Field(
+        0.0, ge=0,
+        description="Drop the events of pixels that fire at least this fast over a whole 200 ms "
+        "block (hot until their rate falls below half); 0 = off.")
+
+
 class AemotConfig(_Model):
     """The whole tracker configuration."""
 
@@ -287,6 +300,7 @@ class AemotConfig(_Model):
     management: ManagementConfig = ManagementConfig()
     validation: ValidationConfig = ValidationConfig()
     output: OutputConfig = OutputConfig()
+    input_filter: InputFilterConfig = InputFilterConfig()
 
     def with_overrides(self, overrides: dict[str, Any]) -> "AemotConfig":
         """Return a copy with nested overrides applied (``{"filter": {"lambda_init_px": 20}}``)."""

@@ -22,6 +22,7 @@ import numpy as np
 from aemot_core import kernel as K
 from aemot_core.config import AemotConfig
 from aemot_core.detector import N_SEED, make_detector_maps
+from aemot_core.prefilter import FilterState, filter_events
 from aemot_core.errors import ConfigError, InputError
 from aemot_core.kernel import Count, Stop
 from aemot_core.outputs import (
@@ -146,6 +147,9 @@ class Tracker:
         self._no_assign = np.zeros(1, np.int64)
         self.drops = DropCounts()
         self._n_input = 0
+        flt = config.input_filter
+        self._filter = FilterState(self.width, self.height) \
+            if flt.refractory_us > 0 or flt.hot_pixel_rate_hz > 0 else None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -167,6 +171,7 @@ class Tracker:
             "events_input": self._n_input,
             "dropped": self.drops.total(),
             "dropped_by_category": self.drops.as_dict(),
+            "filtered": self._filter.stats() if self._filter is not None else {},
             "created": int(sc[SC.CREATED]),
             "promoted": int(sc[SC.PROMOTED]),
             "deleted": int(sc[SC.DELETED]),
@@ -195,7 +200,27 @@ class Tracker:
         cols = check_events(events, self.width, self.height, self.t_us, self.on_invalid,
                             self.drops, index_offset=self._n_input)
         self._n_input += int(events.shape[0])
+        if self._filter is not None and cols.t.shape[0]:
+            cols = self._apply_filter(cols)
         return cols
+
+    def _apply_filter(self, cols: EventColumns) -> EventColumns:
+        """The input filters (``config.input_filter``) on validated columns; filtered events
+        leave like dropped ones (``keep`` over the input)."""
+        f, flt = self._filter, self.config.input_filter
+        passed = np.empty(cols.t.shape[0], np.bool_)
+        n = filter_events(cols.x, cols.y, cols.t, int(flt.refractory_us),
+                          float(flt.hot_pixel_rate_hz), f.last_t, f.counts, f.hot, f.st, passed)
+        if n == cols.t.shape[0]:
+            return cols
+        if cols.keep is None:
+            keep = passed
+        else:
+            keep = cols.keep.copy()
+            keep[np.flatnonzero(keep)] = passed
+        return EventColumns(np.ascontiguousarray(cols.x[passed]), np.ascontiguousarray(cols.y[passed]),
+                            np.ascontiguousarray(cols.p[passed]), np.ascontiguousarray(cols.t[passed]),
+                            keep)
 
     def process(self, events: np.ndarray) -> TrackUpdates:
         """Process a batch of events of any length; return what it produced."""

@@ -312,7 +312,7 @@ def _run(input_path, output, open_kwargs, t_start, t_end, absolute_time, roi, sa
     return {
         "input": str(input_path), "format": src.format, "width": src.width,
         "height": src.height, "events_read": sliced.read, "events": st["events_input"],
-        "accepted": st["events"], "dropped": st["dropped"],
+        "accepted": st["events"], "dropped": st["dropped"], "filtered": st["filtered"],
         "t_first_us": sliced.t_first_us, "t_start_us": sliced.t_start_us,
         "t_end_us": sliced.t_end_us,
         "roi": [region.x0, region.y0, region.x1, region.y1] if region else None,
@@ -339,5 +339,14 @@ def _echo_summary(s: dict) -> None:
         f"{s['events']:,} events{kept} tracked in {s['tracking_s']:.2f} s "
         f"({rate:.2f} M events/s){start}; tracks created {s['created']}, promoted "
         f"{s['promoted']}, deleted {s['deleted']}; {s['rows']:,} rows -> {s['output']}"
-        + (f"; dropped {s['dropped']} bad events" if s["dropped"] else ""),
+        + (f"; dropped {s['dropped']} bad events" if s["dropped"] else "")
+        + _filtered_text(s.get("filtered") or {}),
         err=True)
+
+
+def _filtered_text(f: dict) -> str:
+    """The input filters' counts for the one-line summary ("" when they are off)."""
+    if not f:
+        return ""
+    return (f"; input filters dropped {f['refractory']:,} (refractory) + {f['hot_pixel']:,} "
+            f"(hot pixels, {f['hot_pixels_now']} flagged at the end)")
