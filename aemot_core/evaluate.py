@@ -87,6 +87,7 @@ import logging
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -568,7 +569,8 @@ def hota(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> dict[str, f
 
 
 def evaluate(scene: Any, tracks: np.ndarray, settings: EvalSettings | None = None,
-             per_sample: bool = False) -> dict[str, Any]:
+             per_sample: bool = False,
+             on_samples: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Score ``tracks`` against a labelled scene or a real recording's ground truth.
 
     Parameters
@@ -583,6 +585,9 @@ def evaluate(scene: Any, tracks: np.ndarray, settings: EvalSettings | None = Non
     per_sample : bool
         Also return the per-sample series (t_us, labelled, true, false, ignored, dontcare,
         precision, recall) under ``"samples"``.
+    on_samples : callable, optional
+        Called as ``on_samples(done, total)`` before every 200th scored sample (a progress
+        bar).
 
     Returns
     -------
@@ -622,6 +627,8 @@ def evaluate(scene: Any, tracks: np.ndarray, settings: EvalSettings | None = Non
     acc = mm.MOTAccumulator(auto_id=True)
     hota_frames = []
     for k in range(n):
+        if on_samples is not None and k % 200 == 0:
+            on_samples(k, n)
         g = gt_at[k]
         vis = g[g["visible"] > 0]
         is_lab = np.array([(k, int(i)) in present for i in vis["id"]], bool)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import click
 
+from aemot_core.cli.options import progress_bar, progress_option
 from aemot_core.errors import AemotError
 
 log = logging.getLogger("aemot.cli")
@@ -64,11 +65,12 @@ log = logging.getLogger("aemot.cli")
               help="Tracks on existing objects that are not labelled (not visible) now.")
 @click.option("--per-sample", is_flag=True, help="Include the per-sample series in the JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No table on stdout.")
+@progress_option
 def command(paths: tuple[str, ...], gt_path: str | None, dontcare_path: str | None,
             json_out: str | None, json_legacy: str | None, period_ms: float,
             gate_px: float | None, gate_min_px: float, gate_axis_factor: float | None,
             min_window_events: int, max_track_age_ms: float | None, unlabelled_tracks: str,
-            per_sample: bool, quiet: bool) -> None:
+            per_sample: bool, quiet: bool, progress: bool | None) -> None:
     """Score a tracks.csv against a labelled scene or a real recording's ground truth."""
     from aemot_core.evaluate import (evaluate, format_report, is_real_gt_dir, load_tracks,
                                      read_real_gt, settings_for)
@@ -103,7 +105,15 @@ def command(paths: tuple[str, ...], gt_path: str | None, dontcare_path: str | No
             max_track_age_us=None if max_track_age_ms is None else int(max_track_age_ms * 1000),
             unlabelled_tracks=unlabelled_tracks)
         tracks = load_tracks(tracks_csv)
-        res = evaluate(ref, tracks, settings, per_sample=per_sample)
+        with progress_bar(progress, None, "scoring", unit="samples") as bar:
+            done = [0]
+
+            def on_samples(k: int, n: int) -> None:
+                bar.total = n
+                bar.update(k - done[0])
+                done[0] = k
+
+            res = evaluate(ref, tracks, settings, per_sample=per_sample, on_samples=on_samples)
     except AemotError as e:
         raise click.ClickException(str(e)) from e
     res["inputs"] = {"scene": ref_path, "tracks": tracks_csv}

@@ -150,7 +150,7 @@ for _cmd in ("track", "simulate", "render", "patches", "train-classifier", "conv
     REQUIRED[_cmd] = REQUIRED.get(_cmd, ()) + ("--output",)
 for _cmd in ("up", "sink", "demo"):
     REQUIRED[_cmd] = REQUIRED.get(_cmd, ()) + ("--out-dir",)
-for _cmd in ("track", "convert", "patches", "render", "info"):
+for _cmd in ("track", "convert", "patches", "render", "info", "simulate", "eval"):
     REQUIRED[_cmd] = REQUIRED.get(_cmd, ()) + ("--progress",)
 REQUIRED["demo"] += ("--scene",)
 
