@@ -328,7 +328,8 @@ _V1: dict[str, Any] = {
     "association": {"mahalanobis_form": "inverse"},
     "management": {"timeouts": "fixed", "reacquire_ms": 0.0},
     "validation": {"rule_max_lambda_px": 3.0, "rule_max_pos_sd_fraction": 0.0,
-                   "rule_min_contrast": 0.0, "rule_min_local_contrast": 0.0, "max_pixel_share": 1.0, "promotion": "fifo",
+                   "rule_min_contrast": 0.0, "rule_min_local_contrast": 0.0,
+                   "max_pixel_share": 1.0, "promotion": "fifo",
                    "rule_verdict_events": 20, "early_requests": False,
                    "rule_verdict_max_gap_ms": 0.0, "rule_keep_contrast_fraction": 1.0},
 }
