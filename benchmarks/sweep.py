@@ -68,11 +68,18 @@ def main() -> None:
         tracks = np.concatenate(rows) if rows else np.zeros(0)
         res = evaluate(scene, tracks)
         p = res["paper"] if "paper" in res else res
-        print(json.dumps({"cfg": o, "precision": round(p["precision"]["mean"], 3),
-                          "recall": round(p["recall"]["mean"], 3),
-                          "false": round(p["false_tracks"]["mean"], 1),
-                          "true": round(p["true_tracks"]["mean"], 1),
-                          "idf1": round(res["mot"]["idf1"], 3) if "mot" in res else None,
+
+        def mean(key, nd):
+            # None where it is undefined (e.g. recall on a scene with no object)
+            m = p[key]["mean"]
+            return None if m is None else round(m, nd)
+
+        idf1 = res.get("mot", {}).get("idf1")
+        print(json.dumps({"cfg": o, "precision": mean("precision", 3),
+                          "recall": mean("recall", 3),
+                          "false": mean("false_tracks", 2),
+                          "true": mean("true_tracks", 1),
+                          "idf1": None if idf1 is None else round(idf1, 3),
                           "id_switches": res["mot"].get("num_switches") if "mot" in res else None,
                           "Mev_s_cpu": round(len(ev) / cpu / 1e6, 2),
                           "created": tr.stats["created"]}), flush=True)
