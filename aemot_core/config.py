@@ -133,6 +133,12 @@ class AssociationConfig(_Model):
     mahalanobis_form: Literal["inverse", "inverse_squared"] = Field("inverse_squared", description="e'Λ⁻¹e (REF) or e'Λ⁻²e (PAPER).")
     gate_threshold: float = Field(13.82, gt=0, description="Valid-track gate (chi2_2 0.999 = 13.82).")
     candidate_gate_threshold: float = Field(13.82, gt=0, description="Gate of candidates past young_candidate_events.")
+    gate_min_threshold: float = Field(
+        0.0, ge=0,
+        description="mahalanobis_form=inverse_squared: a track's gate shrinks to where its expected "
+        "event density (rate x Gaussian of its shape) falls to the background's, but not below "
+        "this threshold (chi2_2: 5.99 = 95 %); dim sources in noise then stop collecting noise "
+        "that inflates their shape. 0 = the fixed gates.")
     young_candidate_events: int = Field(50, ge=0, description="Candidates with at most this many events use the Euclidean young gate.")
     young_candidate_radius_px: float = Field(10.0, gt=0, description="Young-candidate gate radius (px) of a candidate started at a point (seed='point').")
     young_candidate_min_radius_px: float = Field(3.0, gt=0, description="seed='footprint': a young candidate's gate radius is sqrt(candidate_gate_threshold) x its seeded lambda1 + |offset|, at least this (px).")

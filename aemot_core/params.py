@@ -227,6 +227,7 @@ PARAMS: tuple[Param, ...] = (
     _flag("association.mahalanobis_form", "inverse_squared"),
     _float("association.gate_threshold"),
     _float("association.candidate_gate_threshold"),
+    _float("association.gate_min_threshold"),
     _int("association.young_candidate_events"),
     _float("association.young_candidate_radius_px"),
     _float("association.young_candidate_min_radius_px"),

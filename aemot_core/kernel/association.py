@@ -196,6 +196,29 @@ def _gate(ti, tf, pi, pf, i, c, s):
 
 
 @njit(inline='always', **KERNEL)
+def _gate_shrink(tf, sc, pi, pf, i, g):
+    """How much to tighten slot ``i``'s gate ``g`` where the background outweighs the track.
+
+    The track's expected event density at Mahalanobis distance d² is its rate (1 / mean
+    interval) x exp(-d²/2) / (2 pi λ1 λ2); the background's is the unassociated rate per pixel
+    (``SC.BG_RATE_MHZ``). Beyond d² = 2 ln(peak / background) an event is more likely noise, so
+    the gate becomes that (between ``gate_min_threshold`` and ``g``). Returns the factor
+    ``g / gate`` (>= 1) for the quadratic form; 1 while the rate or the background is unknown.
+    Reads ``tf[i]`` and ``sc``; modifies nothing.
+    """
+    dtm = tf[i, TF.DTMEAN]
+    bg = sc[SC.BG_RATE_MHZ] * 1e-3 / (pi[PI.WIDTH] * pi[PI.HEIGHT])
+    if dtm <= 0.0 or bg <= 0.0:
+        return 1.0
+    peak = 1.0 / (dtm * 2.0 * math.pi * tf[i, IX_L1] * tf[i, IX_L2])
+    ge = 2.0 * math.log(peak / bg) if peak > bg else 0.0
+    ge = max(ge, pf[PF.GATE_MIN_THRESHOLD])
+    if ge >= g:
+        return 1.0
+    return g / ge
+
+
+@njit(inline='always', **KERNEL)
 def _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i):
     """Recompute slot ``i``'s gate, bounding radius, mirror line and grid cell from its state.
 
@@ -205,6 +228,16 @@ def _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i):
     """
     c, s = _cos_sin(tf, i, (ti[i, TI.NEV] & 63) == 0)
     ga, gb, gc, r, kind = _gate(ti, tf, pi, pf, i, c, s)
+    if pf[PF.GATE_MIN_THRESHOLD] > 0.0 and kind != GateKind.YOUNG and \
+            pi[PI.MAHALANOBIS_FORM_INVERSE_SQUARED]:
+        g = pf[PF.GATE_THRESHOLD] if kind == GateKind.VALID else pf[PF.CANDIDATE_GATE_THRESHOLD]
+        f = _gate_shrink(tf, sc, pi, pf, i, g)
+        if f > 1.0:
+            ga *= f
+            gb *= f
+            gc *= f
+            d = math.sqrt(tf[i, IX_DX] * tf[i, IX_DX] + tf[i, IX_DY] * tf[i, IX_DY])
+            r = (r - d) / math.sqrt(f) + d
     ta[i, TA.GA] = ga
     ta[i, TA.GB] = gb
     ta[i, TA.GC] = gc

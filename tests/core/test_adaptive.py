@@ -229,3 +229,25 @@ def test_local_contrast_rejects_foliage_blobs():
         off += valid_ids(sc.events, 480, 360, 0.0)
     assert off >= 40, off      # the scenes do make foliage tracks without the test
     assert on <= 0.75 * off, (on, off)
+
+
+def test_likelihood_gate_keeps_a_dim_point_source_compact():
+    """``association.gate_min_threshold`` (off by default): the gate of a 30 events/s star in
+    20 k events/s of noise shrinks to where the star outweighs the noise, so its shape stays
+    near its size; with the fixed gate noise inflates λ1 to several px."""
+    def lam1_p95(seed, gmin):
+        ev, _ = scene([STAR], 20_000.0, STAR.t_end_us, 1280, 720, seed=seed)
+        cfg = load_config(overrides={"validation": {"mode": "rule"},
+                                     "association": {"gate_min_threshold": gmin}})
+        rows = []
+        run_offline(Tracker(cfg, 1280, 720), [ev], verdict_delay_events=1000,
+                    on_updates=lambda u: rows.append(u.samples[u.samples["status"] == TrackStatus.VALID]))
+        v = np.concatenate(rows)
+        bx, by = STAR.position(v["t_us"])
+        near = v[np.hypot(v["x"] - bx, v["y"] - by) < 8.0]
+        return float(np.percentile(near["lambda1"], 95))
+
+    fixed = [lam1_p95(s, 0.0) for s in (0, 1)]
+    shrunk = [lam1_p95(s, 5.99) for s in (0, 1)]
+    assert max(shrunk) < 2.5, shrunk
+    assert min(fixed) > 1.5 * max(shrunk), (fixed, shrunk)
