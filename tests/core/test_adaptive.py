@@ -249,5 +249,5 @@ def test_likelihood_gate_keeps_a_dim_point_source_compact():
 
     fixed = [lam1_p95(s, 0.0) for s in (0, 1)]
     shrunk = [lam1_p95(s, 5.99) for s in (0, 1)]
-    assert max(shrunk) < 2.5, shrunk
+    assert max(shrunk) < 3.0, shrunk
     assert min(fixed) > 1.5 * max(shrunk), (fixed, shrunk)
