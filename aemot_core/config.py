@@ -180,13 +180,21 @@ class ManagementConfig(_Model):
     max_lambda_ratio: float = Field(10.0, gt=1)
     dt_ema_weight: float = Field(0.001, gt=0, le=1, description="Weight of the newest interval in the per-track mean inter-event time.")
     reacquire_ms: float = Field(
-        50.0, ge=0,
+        300.0, ge=0,
         description="Re-acquisition (ours): a valid track that times out is kept LOST for this "
         "long (ms; never in tracks.csv); a candidate promoted inside a lost track's predicted gate "
         "(its gate with the position uncertainty its velocity uncertainty adds over the gap) "
         "continues that track's id (lifecycle: the candidate is deleted and the lost id promoted, "
         "both with reason reacquired), so an occlusion, a gap or a crossing does not start a new "
-        "identity. 0 disables.")
+        "identity. 0 disables. 300 ms (was 50): on the simulated swarm (rule mode, 3 s) ID "
+        "switches 161 -> 110 with reacquire_rejected, dense 70 -> 39, walking (real) 4 -> 2 "
+        "identities; precision and recall unchanged.")
+    reacquire_rejected: bool = Field(
+        True,
+        description="With re-acquisition on, a valid track that a verdict rejects (the rule "
+        "or the classifier) is kept LOST too, instead of deleted at once: an object that stops "
+        "and starts again (a foot in its stance phase, a car at a light) keeps its id if it "
+        "reappears within reacquire_ms.")
     timeouts: Literal["fixed", "rate"] = Field(
         "rate",
         description="'fixed' (REF): valid_timeout_ms / candidate_timeout(_rule)_ms, and the rate "
@@ -332,7 +340,7 @@ _V1: dict[str, Any] = {
                  "seed_min_contrast": 0.0},
     "filter": {"velocity_noise": "aligned_reference", "q_vel_init": 2e5},
     "association": {"mahalanobis_form": "inverse"},
-    "management": {"timeouts": "fixed", "reacquire_ms": 0.0},
+    "management": {"timeouts": "fixed", "reacquire_ms": 0.0, "reacquire_rejected": False},
     "validation": {"rule_max_lambda_px": 3.0, "rule_max_pos_sd_fraction": 0.0,
                    "rule_min_contrast": 0.0, "rule_min_local_contrast": 0.0,
                    "max_pixel_share": 1.0, "promotion": "fifo",

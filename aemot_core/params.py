@@ -255,6 +255,7 @@ PARAMS: tuple[Param, ...] = (
     _float("management.dt_ema_weight"),
     _flag("management.timeouts", "rate"),
     _float("management.rate_drop_factor"),
+    _int("management.reacquire_rejected"),
     _derived("REACQUIRE_US", float, lambda c, g: c.management.reacquire_ms * 1000.0,
              "reacquire_ms in µs (0: off)"),
     _derived("TIMEOUT_MIN_US", float, lambda c, g: c.management.timeout_min_ms * 1000.0,

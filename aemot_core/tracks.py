@@ -82,9 +82,10 @@ class TI(IntEnum):
     TVERDICT = 20  # µs, time of the last rule verdict
     MODEVOTE = 21  # the Boyer-Moore vote of MODEPIX
     TLOST = 22     # µs, when a valid track timed out and became LOST (re-acquisition)
+    LOSTWHY = 23   # the Reason it became LOST for: its deletion reason if never re-acquired
 
 
-N_TI = 23
+N_TI = 24
 
 
 class TF(IntEnum):

@@ -285,16 +285,29 @@ def _promote(ti, tf, ta, grid, sc, pi, pf, i, t, reason, life, counts):
 # ----------------------------------------------------------------------------- re-acquisition
 
 @njit(**KERNEL)
-def _lose(ti, ta, grid, sc, pi, i, t):
-    """A valid track timed out at ``t``: keep it LOST for re-acquisition.
+def _lose(ti, ta, grid, sc, pi, i, t, reason):
+    """A valid track ended at ``t`` for ``reason``: keep it LOST for re-acquisition.
 
     Out of the grid (no event associates to it, no sample is written for it), still in the live
-    list (its slot and id are kept). Modifies ``ti[i]`` (status, ``TI.TLOST``), the grid lists
+    list (its slot and id are kept); deleted with ``reason`` if not re-acquired within
+    ``reacquire_ms``. Modifies ``ti[i]`` (status, ``TI.TLOST``, ``TI.LOSTWHY``), the grid lists
     and ``sc`` (their counts).
     """
     _grid_remove(ti, ta, grid, sc, pi, i)
     ti[i, TI.STATUS] = TrackStatus.LOST
     ti[i, TI.TLOST] = t
+    ti[i, TI.LOSTWHY] = reason
+
+
+@njit(**KERNEL)
+def _reject_valid(ti, tf, ta, grid, sc, pi, pf, i, t, reason, life, counts):
+    """A verdict rejected valid track ``i``: LOST (``reacquire_rejected``, re-acquisition on)
+    or deleted with ``reason``. Modifies what :func:`_lose` / :func:`_delete` modify."""
+    if pi[PI.REACQUIRE_REJECTED] != 0 and pf[PF.REACQUIRE_US] > 0.0:
+        _lose(ti, ta, grid, sc, pi, i, t, reason)
+        _note_deadline(ti, tf, sc, pi, pf, i)
+    else:
+        _delete(ti, tf, ta, grid, sc, pi, i, t, reason, life, counts)
 
 
 @njit(**KERNEL)
@@ -653,13 +666,13 @@ def _evaluate(ti, tf, ta, grid, sc, pi, pf, t_now, life, counts):
         reason = _timeout_check(ti, tf, pi, pf, i, t_now)
         if reason != 0:
             if ti[i, TI.STATUS] == TrackStatus.VALID and pf[PF.REACQUIRE_US] > 0.0:
-                _lose(ti, ta, grid, sc, pi, i, t_now)
+                _lose(ti, ta, grid, sc, pi, i, t_now, reason)
                 d = _deadline(ti, tf, pi, pf, i)
                 if d < lo:
                     lo = d
                 k += 1
                 continue
-            _delete(ti, tf, ta, grid, sc, pi, i, t_now, Reason.TIMEOUT
+            _delete(ti, tf, ta, grid, sc, pi, i, t_now, ti[i, TI.LOSTWHY]
                     if ti[i, TI.STATUS] == TrackStatus.LOST else reason, life, counts)
             continue
         d = _deadline(ti, tf, pi, pf, i)
@@ -878,7 +891,7 @@ def _apply_verdict(ti, tf, ta, grid, sc, pi, pf, slot, track_id, prob, t_now, li
         tot += ti[i, OV + j]
     if ti[i, TI.STATUS] == TrackStatus.VALID:
         if tot == 0:
-            _delete(ti, tf, ta, grid, sc, pi, i, t_now, reject, life, counts)
+            _reject_valid(ti, tf, ta, grid, sc, pi, pf, i, t_now, reject, life, counts)
             return Verdict.DELETED
         return Verdict.RECORDED
     if tot == B and _promotable(ti, pf, i):
@@ -928,7 +941,7 @@ def _weigh_verdict(ti, tf, ta, grid, sc, pi, pf, i, prob, bit, t_now, life, coun
     if ti[i, TI.STATUS] == TrackStatus.VALID:
         tf[i, TF.EVIDENCE] = min(ev, top)
         if ev <= -pf[PF.EVIDENCE_REJECT]:
-            _delete(ti, tf, ta, grid, sc, pi, i, t_now, reject, life, counts)
+            _reject_valid(ti, tf, ta, grid, sc, pi, pf, i, t_now, reject, life, counts)
             return Verdict.DELETED
         return Verdict.RECORDED
     tf[i, TF.EVIDENCE] = ev

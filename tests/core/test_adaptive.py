@@ -251,3 +251,31 @@ def test_likelihood_gate_keeps_a_dim_point_source_compact():
     shrunk = [lam1_p95(s, 5.99) for s in (0, 1)]
     assert max(shrunk) < 3.0, shrunk
     assert min(fixed) > 1.5 * max(shrunk), (fixed, shrunk)
+
+
+def test_stop_and_go_keeps_the_id():
+    """An object that stops and dims for 200 ms (a foot in its stance phase: 300 events/s, the
+    rule rejects it) and then moves on keeps its id with the defaults (``reacquire_ms`` 300,
+    ``reacquire_rejected``) on 3 of 4 seeds; with v1.x's 50 ms and deletion at rejection, never."""
+    from aemot_core.config import load_config as _cfg
+
+    def same_id(seed, management):
+        parts = [Blob(x0=100, y0=200, vx=150, vy=0, a=6, b=4, rate_hz=8000, offset_px=3.0,
+                      t_start_us=0, t_end_us=400_000),
+                 Blob(x0=160, y0=200, vx=0, vy=0, a=6, b=4, rate_hz=300, offset_px=0.0,
+                      t_start_us=400_000, t_end_us=600_000),
+                 Blob(x0=160, y0=200, vx=150, vy=0, a=6, b=4, rate_hz=8000, offset_px=3.0,
+                      t_start_us=600_000, t_end_us=1_000_000)]
+        ev, _ = scene(parts, 5000, 1_000_000, 640, 480, seed=seed)
+        cfg = _cfg(overrides={"validation": {"mode": "rule"}, "management": management})
+        rows = []
+        run_offline(Tracker(cfg, 640, 480), [ev], verdict_delay_events=1000,
+                    on_updates=lambda u: rows.append(u.samples[u.samples["status"] == TrackStatus.VALID]))
+        v = np.concatenate(rows)
+        before = set(v["track_id"][(v["t_us"] > 200_000) & (v["t_us"] < 400_000)].tolist())
+        after = set(v["track_id"][v["t_us"] > 800_000].tolist())
+        return len(before) == 1 and before == after
+
+    assert sum(same_id(s, {}) for s in range(4)) >= 3
+    old = {"reacquire_ms": 50.0, "reacquire_rejected": False}
+    assert not any(same_id(s, old) for s in range(4))
