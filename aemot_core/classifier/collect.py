@@ -1,10 +1,12 @@
 """Patch datasets from labelled scenes: run the tracker, keep the patches it asks to validate.
 
 A *labelled scene* is a folder with ``events.npy`` (:data:`~aemot_core.events.EVENT_DTYPE`)
-and ``labels.npy`` (int, one per event, 0 = background, > 0 object id; negative values count
-as background), as written by ``aemot simulate`` (plus ``meta.json`` with ``width`` /
-``height``); or any event file read by :func:`aemot_core.io.read_events` with a separate
-per-event label array.
+and ``labels.npy`` (int, one per event, 0 = background, > 0 object id, negative = don't care,
+:data:`~aemot_core.classifier.dataset.DONT_CARE`), as written by ``aemot simulate`` (plus
+``meta.json`` with ``width`` / ``height``); or any event file read by
+:func:`aemot_core.io.read_events` with a separate per-event label array; or a real recording
+with a hand-made ground truth (``benchmarks/real/<recording>``), whose events are labelled by
+:func:`label_events_by_gt` (:func:`load_real_scene`).
 
 The tracker runs in classifier mode with ``output.record_assignments`` on. Events are fed in
 blocks of ``verdict_delay_events``; after each block the block's patch requests are labelled by
@@ -37,6 +39,7 @@ import numpy as np
 from aemot_core.classifier.dataset import (
     DATASET_FORMAT,
     DATASET_VERSION,
+    DONT_CARE,
     SAMPLE_META_DTYPE,
     LabelRule,
     PatchDataset,
@@ -44,7 +47,7 @@ from aemot_core.classifier.dataset import (
     label_windows,
 )
 from aemot_core.errors import FormatError, InputError
-from aemot_core.outputs import PATCH_SIZE
+from aemot_core.outputs import PATCH_SIZE, patch_version
 
 logger = logging.getLogger(__name__)
 
@@ -165,6 +168,155 @@ def load_labelled_scene(
     return LabelledScene(events, labels.astype(np.int64), int(w), int(h), info["name"], info)
 
 
+#: :func:`label_events_by_gt`: an event within this many object radii of a ground-truth centre
+#: belongs to the object; up to :data:`GT_DONT_CARE_RADII` radii it is don't care (the object's
+#: outline is only roughly a disc), beyond it is background.
+GT_OBJECT_RADII = 1.0
+GT_DONT_CARE_RADII = 1.5
+#: Radius (px) of a ground-truth object whose rows give none.
+GT_DEFAULT_RADIUS_PX = 10.0
+
+
+def label_events_by_gt(events: np.ndarray, gt) -> np.ndarray:
+    """Per-event labels of a real recording from its hand-made ground truth.
+
+    Parameters
+    ----------
+    events : numpy.ndarray
+        EVENT_DTYPE ``(n,)``, sorted by time, on the recording's own clock (the ground truth's).
+    gt : aemot_core.evaluate.RealGroundTruth
+        Object centres every ``gt_step_us`` with radius and visibility, don't-care discs, and the
+        scored span ``t_first_us``..``t_last_us`` (:func:`aemot_core.evaluate.read_real_gt`).
+
+    Returns
+    -------
+    numpy.ndarray
+        int64 ``(n,)``: the object id for an event within :data:`GT_OBJECT_RADII` radii of a
+        *visible* object's centre (linearly interpolated between consecutive rows; the nearest
+        row within half a step at the ends of a run); :data:`DONT_CARE` within
+        :data:`GT_DONT_CARE_RADII` radii of any object (visible or not), inside a don't-care
+        disc (rows valid for +-half a step), or outside the scored span; 0 (background)
+        otherwise. Nothing is modified.
+    """
+    n = events.shape[0]
+    t = events["t"].astype(np.int64)
+    x = events["x"].astype(np.float64)
+    y = events["y"].astype(np.float64)
+    step = int(gt.meta["gt_step_us"])
+    half = step // 2
+    labels = np.zeros(n, np.int64)
+    best = np.full(n, np.inf)          # distance to the nearest claiming object, in radii
+    outside = (t < int(gt.meta["t_first_us"])) | (t > int(gt.meta["t_last_us"]))
+    rows = gt.gt
+    for oid in np.unique(rows["id"]):
+        r = rows[rows["id"] == oid]
+        r = r[np.argsort(r["t_us"], kind="stable")]
+        rt = r["t_us"].astype(np.int64)
+        lo = int(np.searchsorted(t, rt[0] - half, side="left"))
+        hi = int(np.searchsorted(t, rt[-1] + half, side="right"))
+        if hi <= lo:
+            continue
+        te = t[lo:hi]
+        j = np.clip(np.searchsorted(rt, te, side="right") - 1, 0, rt.shape[0] - 1)
+        j1 = np.minimum(j + 1, rt.shape[0] - 1)
+        gap = rt[j1] - rt[j]
+        inner = (j1 > j) & (gap == step) & (te >= rt[j])
+        w = np.where(inner, (te - rt[j]) / np.maximum(gap, 1), 0.0)
+        # outside a run of consecutive rows: the nearest row, if within half a step
+        near = np.where(np.abs(te - rt[j1]) < np.abs(te - rt[j]), j1, j)
+        ok = inner | (np.abs(te - rt[near]) <= half)
+        k0 = np.where(inner, j, near)
+        k1 = np.where(inner, j1, near)
+        cx = r["x"][k0] + w * (r["x"][k1] - r["x"][k0])
+        cy = r["y"][k0] + w * (r["y"][k1] - r["y"][k0])
+        rad = np.where(np.isfinite(r["a"][k0]) & (r["a"][k0] > 0), r["a"][k0],
+                       GT_DEFAULT_RADIUS_PX)
+        vis = (r["visible"][k0] > 0) & (r["visible"][k1] > 0)
+        d = np.hypot(x[lo:hi] - cx, y[lo:hi] - cy) / rad
+        d = np.where(ok, d, np.inf)
+        seg = slice(lo, hi)
+        claim_obj = vis & (d <= GT_OBJECT_RADII) & (d < best[seg])
+        claim_dc = (d <= GT_DONT_CARE_RADII) & ~claim_obj & (labels[seg] == 0)
+        lab = labels[seg]
+        lab[claim_dc] = DONT_CARE
+        lab[claim_obj] = int(oid)
+        labels[seg] = lab
+        b = best[seg]
+        b[claim_obj] = d[claim_obj]
+        best[seg] = b
+    dc = gt.dontcare
+    if dc.size:
+        # event buckets: the ms whose row is nearest (rows valid for +-half a step)
+        order = np.argsort(dc["t_us"], kind="stable")
+        dc = dc[order]
+        for tk in np.unique(dc["t_us"]):
+            lo = int(np.searchsorted(t, tk - half, side="left"))
+            hi = int(np.searchsorted(t, tk + half, side="right"))
+            if hi <= lo:
+                continue
+            disc = dc[dc["t_us"] == tk]
+            xe, ye = x[lo:hi, None], y[lo:hi, None]
+            inside = (np.hypot(xe - disc["x"][None, :], ye - disc["y"][None, :])
+                      <= disc["a"][None, :]).any(axis=1)
+            lab = labels[lo:hi]
+            lab[inside & (lab == 0)] = DONT_CARE
+            labels[lo:hi] = lab
+    labels[outside] = DONT_CARE
+    return labels
+
+
+def load_real_scene(gt_dir: str | Path, events_path: str | Path) -> LabelledScene:
+    """A real recording as a labelled scene: its events, labelled by its ground truth.
+
+    Parameters
+    ----------
+    gt_dir : str or pathlib.Path
+        The recording's ground-truth folder (``gt.csv``, ``dontcare.csv``, ``meta.json`` with
+        the sensor size), e.g. ``benchmarks/real/traffic-davis346-aedat4``.
+    events_path : str or pathlib.Path
+        Its events (``events.npy`` of the shared recording, or any file
+        :func:`aemot_core.io.read_events` reads), on the ground truth's clock.
+
+    Returns
+    -------
+    LabelledScene
+        Labels from :func:`label_events_by_gt`; ``info`` names the recording and the hashes.
+
+    Raises
+    ------
+    InputError
+        Missing or malformed ground truth, unknown sensor size.
+    """
+    from aemot_core.evaluate import read_real_gt
+    from aemot_core.io import read_events
+
+    gt_dir, events_path = Path(gt_dir), Path(events_path)
+    gt = read_real_gt(gt_dir)
+    events, fmeta = read_events(events_path)
+    w = gt.meta.get("width") or fmeta.get("width")
+    h = gt.meta.get("height") or fmeta.get("height")
+    if not w or not h:
+        raise InputError(f"{gt_dir / 'meta.json'}: no sensor width/height for the recording")
+    labels = label_events_by_gt(events, gt)
+    name = gt.meta.get("recording", gt_dir.name)
+    info = {
+        "name": name,
+        "path": str(events_path.resolve()),
+        "ground_truth": str(gt_dir.resolve()),
+        "events_sha256": _sha256_file(events_path),
+        "gt_sha256": _sha256_file(gt_dir / "gt.csv"),
+        "n_events": int(events.shape[0]),
+        "width": int(w),
+        "height": int(h),
+        "kind": "real",
+        "event_labels": {"object": int((labels > 0).sum()), "background": int((labels == 0).sum()),
+                         "dont_care": int((labels < 0).sum())},
+        "labelling": f"object within {GT_OBJECT_RADII} r_px of a visible GT centre, don't care "
+                     f"to {GT_DONT_CARE_RADII} r_px, in don't-care discs and outside the span",
+    }
+    return LabelledScene(events, labels, int(w), int(h), name, info)
+
+
 class _PendingEvents:
     """Per-track labelled events not yet covered by a patch request (bounded by live tracks)."""
 
@@ -209,6 +361,8 @@ def collect_patches(
     max_events: int | None = None,
     scene_index: int = 0,
     on_block: Callable[[int], None] | None = None,
+    thin_after: int | None = None,
+    thin_stride: int = 8,
 ) -> tuple[PatchDataset, dict]:
     """Run the tracker on a labelled scene and return the labelled patches it sent.
 
@@ -233,6 +387,12 @@ def collect_patches(
         Value of ``meta["scene"]`` for these samples.
     on_block : callable, optional
         Called with the number of events of each processed block (progress bars).
+    thin_after, thin_stride : int, optional
+        Keep every request of a track up to request number ``thin_after`` and then only every
+        ``thin_stride``-th (None: keep all). A long-lived track asks for hundreds of verdicts
+        that look alike, while promotion is decided by the first few; thinning keeps the
+        dataset about tracks, not about the longest ones. The tracker still gets a verdict for
+        every request.
 
     Returns
     -------
@@ -251,6 +411,8 @@ def collect_patches(
         raise InputError("verdicts='model' needs a classifier")
     if verdict_delay_events < 1:
         raise InputError("verdict_delay_events must be >= 1")
+    if thin_after is not None and (thin_after < 0 or thin_stride < 1):
+        raise InputError("thin_after must be >= 0 and thin_stride >= 1")
     cfg = config if config is not None else load_config(None, preset="bees")
     cfg = cfg.with_overrides({
         "validation": {"mode": "classifier", "emit_patches": "always"},
@@ -301,6 +463,9 @@ def collect_patches(
         pur_all = np.zeros(0, np.float32)
         nw_all = np.zeros(0, np.int32)
     keep = lab_all >= 0
+    if thin_after is not None:
+        seq = r_all["seq"]
+        keep &= (seq < thin_after) | ((seq - thin_after) % thin_stride == 0)
     meta = np.zeros(int(keep.sum()), dtype=SAMPLE_META_DTYPE)
     meta["scene"] = scene_index
     for name in ("track_id", "seq", "t_us", "event_index", "n_events", "status"):
@@ -313,6 +478,7 @@ def collect_patches(
         "positive": int((lab_all == 1).sum()),
         "negative": int((lab_all == 0).sum()),
         "discarded": int((lab_all < 0).sum()),
+        "kept": int(keep.sum()),
         "events": int(n),
         "tracker": _jsonable(tr.stats),
     }
@@ -325,7 +491,9 @@ def collect_patches(
         "labelling": dict(asdict(rule), window="events absorbed since the previous request"),
         "verdicts": verdicts,
         "verdict_delay_events": verdict_delay_events,
+        "thinning": None if thin_after is None else {"after": thin_after, "stride": thin_stride},
         "config": cfg.model_dump(mode="json"),
+        "patch_version": patch_version(cfg.validation.patch_frame),
     }
     ds = PatchDataset(p_all[keep], lab_all[keep], meta, prov)
     logger.info("%s: %d requests -> %d positive, %d negative, %d discarded", scene.name,

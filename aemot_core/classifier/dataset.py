@@ -15,7 +15,9 @@ Dataset file (``.npz``, written by :func:`save_dataset`, no pickles)
     majority object id and the label purity; -1 / NaN where unknown, e.g. for PNG folders).
 ``provenance``
     0-d unicode array holding a JSON object: format name and version, creation time, the
-    scenes (path, content hash, configuration), the labelling rule and its parameters.
+    scenes (path, content hash, configuration), the labelling rule and its parameters, and
+    ``patch_version``, the patch geometry of the patches (1 = sensor frame, 2 = track frame,
+    :func:`aemot_core.outputs.patch_version`; absent = 1, the only one before version 2).
 
 PNG folders (hand labelling)
 ----------------------------
@@ -35,8 +37,10 @@ For each patch request, take the events that the track absorbed since its previo
 (label 0) and ``n*`` of them from the most frequent object id: **positive** if
 ``n* / n >= pos_purity``, **negative** if ``n0 / n >= neg_purity``, otherwise the sample is
 ambiguous (two objects merged, or a track drifting off its object) and is discarded; so are
-requests whose window has fewer than ``min_events`` labelled events. Predict-only events (several
-tracks in the gate, assignment -1) do not say which tracks got them and are not counted.
+requests whose window has fewer than ``min_events`` labelled events. A negative label
+(:data:`DONT_CARE`, e.g. a real recording's don't-care areas) counts in ``n`` for neither class,
+so windows made mostly of such events are discarded. Predict-only events (several tracks in
+the gate, assignment -1) do not say which tracks got them and are not counted.
 """
 
 from __future__ import annotations
@@ -59,6 +63,10 @@ logger = logging.getLogger(__name__)
 #: Name and version of the dataset file format.
 DATASET_FORMAT = "aemot-patch-dataset"
 DATASET_VERSION = 1
+
+#: Event label "don't care" (any negative label): an event neither of an object nor of the
+#: background, e.g. inside a real recording's don't-care area (:func:`label_windows`).
+DONT_CARE = -1
 
 #: Per-sample provenance of a dataset.
 SAMPLE_META_DTYPE = np.dtype(
@@ -137,6 +145,11 @@ class PatchDataset:
         """Number of negative samples."""
         return len(self) - self.n_positive
 
+    @property
+    def patch_version(self) -> int:
+        """The patch geometry of the patches (provenance ``patch_version``; 1 if absent)."""
+        return int(self.provenance.get("patch_version", 1))
+
     def content_hash(self) -> str:
         """SHA-256 of the patches and labels (independent of file compression and metadata)."""
         h = hashlib.sha256()
@@ -168,6 +181,12 @@ class PatchDataset:
         """Merge datasets; scene indices are renumbered and provenances listed under ``parts``."""
         if not datasets:
             raise InputError("nothing to concatenate: no datasets given")
+        versions = sorted({d.patch_version for d in datasets})
+        if len(versions) > 1:
+            raise InputError(
+                f"cannot merge datasets of different patch geometries (patch versions "
+                f"{versions}): a model is trained on one; collect them all with the same "
+                f"validation.patch_frame")
         if len(datasets) == 1:
             return datasets[0]
         metas, scenes, parts = [], [], []
@@ -185,6 +204,7 @@ class PatchDataset:
             "source": "concat",
             "scenes": scenes,
             "parts": parts,
+            "patch_version": versions[0],
         }
         return PatchDataset(
             np.concatenate([d.patches for d in datasets]),
@@ -292,7 +312,7 @@ def _decode_png(path: Path) -> np.ndarray:
     return np.clip((a - 128.0) / 127.0, -1.0, 1.0)
 
 
-def dataset_from_png_folder(root: str | Path) -> PatchDataset:
+def dataset_from_png_folder(root: str | Path, patch_version: int = 1) -> PatchDataset:
     """Build a dataset from hand-labelled 28×28 PNG images.
 
     Parameters
@@ -301,6 +321,10 @@ def dataset_from_png_folder(root: str | Path) -> PatchDataset:
         Folder with a positive sub-folder (``true``, ``pos``, ``positive`` or ``1``) and a
         negative one (``false``, ``neg``, ``negative`` or ``0``); ``*.png`` files in each,
         read in sorted name order.
+    patch_version : int
+        The patch geometry of the images (default 1: sensor frame, as the original AEMOT
+        training images and :func:`export_png_folder` of a version-1 dataset; pass 2 for
+        images exported from a track-frame dataset).
 
     Returns
     -------
@@ -342,6 +366,7 @@ def dataset_from_png_folder(root: str | Path) -> PatchDataset:
         "files": files,
         "png_encoding": "z = clip((v - 128) / 127, -1, 1)",
         "scenes": [],
+        "patch_version": int(patch_version),
     }
     ds = PatchDataset(np.stack(patches), np.array(labels), empty_meta(len(labels)), prov)
     logger.info("read %s: %s", root, ds.summary())
@@ -415,8 +440,8 @@ def label_windows(
         int64 ``(m,)``: track id and global event index of each request.
     ev_index, ev_track, ev_label : numpy.ndarray
         int64 ``(k,)``: global index, track id (> 0) and ground-truth label (0 = background,
-        > 0 object id; negative labels count as background) of every event uniquely associated
-        to a track, in any order.
+        > 0 object id, negative = :data:`DONT_CARE`: counted in the window, for neither class)
+        of every event uniquely associated to a track, in any order.
     rule : LabelRule
         Purity thresholds.
 
@@ -439,7 +464,7 @@ def label_windows(
     n_window = np.zeros(m, dtype=np.int32)
     if m == 0:
         return label, object_id, purity, n_window
-    ev_label = np.where(ev_label > 0, ev_label, 0).astype(np.int64)
+    ev_label = np.where(ev_label >= 0, ev_label, DONT_CARE).astype(np.int64)
     # Sort events by (track, index) once; each track's events are then a contiguous run.
     order = np.lexsort((ev_index, ev_track))
     et, ei, el = ev_track[order], ev_index[order], ev_label[order]

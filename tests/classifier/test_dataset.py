@@ -10,6 +10,7 @@ from PIL import Image
 
 from aemot_core.classifier import normalize_patches
 from aemot_core.classifier.dataset import (
+    DONT_CARE,
     LabelRule,
     PatchDataset,
     dataset_from_png_folder,
@@ -124,7 +125,7 @@ def test_label_windows_rule():
                                np.arange(60, 80)])
     ev_label = np.concatenate([
         np.r_[[7] * 18, [0] * 2],          # track 1, window 1: purity 0.9 -> positive
-        np.r_[[0] * 17, [-1] * 1, [5] * 2],  # track 2: background 0.9 (-1 counts as 0) -> negative
+        np.r_[[0] * 17, [-1] * 1, [5] * 2],  # track 2: background 0.85 (-1 = don't care) -> negative
         np.r_[[7] * 10, [8] * 10],         # track 3: 0.5 / 0.5 -> ambiguous
         np.r_[[0] * 16, [7] * 4],          # track 1, window 2: drifted to background -> negative
     ])
@@ -133,7 +134,7 @@ def test_label_windows_rule():
     label, obj, purity, n = label_windows(req_track, req_index, ev_index, ev_track, ev_label)
     assert label.tolist() == [1, 0, -1, 0, -1]   # last: empty window
     assert obj.tolist()[:4] == [7, 5, 7, 7]
-    np.testing.assert_allclose(purity[:4], [0.9, 0.9, 0.5, 0.8])
+    np.testing.assert_allclose(purity[:4], [0.9, 0.85, 0.5, 0.8])
     assert n.tolist() == [20, 20, 20, 20, 0]
     strict = label_windows(req_track, req_index, ev_index, ev_track, ev_label,
                            LabelRule(pos_purity=0.95, neg_purity=0.85, min_events=5))[0]
@@ -141,3 +142,19 @@ def test_label_windows_rule():
     few = label_windows(req_track, req_index, ev_index, ev_track, ev_label,
                         LabelRule(min_events=21))[0]
     assert (few == -1).all()
+
+
+def test_dont_care_events_count_for_neither_class():
+    """A window made mostly of don't-care events (a real recording's don't-care area) is
+    discarded: they dilute both purities instead of counting as background."""
+    ev_track = np.ones(20, np.int64)
+    ev_index = np.arange(20)
+    mostly_dc = np.r_[[DONT_CARE] * 8, [0] * 12]     # 0.6 background: ambiguous
+    label, _, purity, n = label_windows(np.array([1]), np.array([19]), ev_index, ev_track,
+                                        mostly_dc)
+    assert label.tolist() == [-1] and n.tolist() == [20]
+    np.testing.assert_allclose(purity, [0.6])
+    # the same window with the don't-care events as background would be a negative
+    as_bg = label_windows(np.array([1]), np.array([19]), ev_index, ev_track,
+                          np.where(mostly_dc < 0, 0, mostly_dc))[0]
+    assert as_bg.tolist() == [0]
