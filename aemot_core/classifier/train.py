@@ -15,11 +15,18 @@ Procedure (:func:`train_classifier`), all seeded:
 3. run Adam epochs (``partial_fit``), keep the weights of the epoch with the lowest
    validation log-loss, stop after ``patience`` epochs without improvement;
    (optionally showing each patch under a random centre-preserving symmetry each epoch);
-4. choose the decision threshold on the validation set (``threshold_rule``, by default
-   ``"f0.5"``: class-balanced F-beta with beta = 0.5, see :func:`choose_threshold`);
-5. report accuracy (at the threshold and at 0.5), ROC-AUC, precision and recall on the test
-   set, which played no part in 3 or 4;
-6. build the ONNX model with the metrics and the provenance in its ``metadata_props``.
+4. calibrate (``calibrate``, on by default): fit a class-balanced Platt scaling
+   ``logit' = a logit + b`` (``a > 0``) on the validation patches (:func:`fit_platt`) and fold
+   it into the output layer, so the model's probability is calibrated for equal class priors
+   and ``logit(p)`` is the per-patch log-likelihood ratio (object vs not) that the evidence
+   promotion adds up;
+5. choose the decision threshold on the validation set (``threshold_rule``; by default
+   ``"neutral"`` = 0.5 for a calibrated model, the point of no evidence either way; or
+   ``"f0.5"``, class-balanced F-beta with beta = 0.5, see :func:`choose_threshold`);
+6. report accuracy (at the threshold and at 0.5), ROC-AUC, precision and recall and the
+   calibration (:func:`reliability`) on the test set, which played no part in 3-5;
+7. build the ONNX model with the metrics and the provenance in its ``metadata_props``
+   (including ``patch_version``, the patch geometry of the dataset).
 """
 
 from __future__ import annotations
@@ -46,10 +53,14 @@ logger = logging.getLogger(__name__)
 HIDDEN = (128, 64)
 
 #: Threshold rules :func:`train_classifier` understands (see :func:`choose_threshold`).
-THRESHOLD_RULES = ("f0.5", "youden", "accuracy", "precision90")
+THRESHOLD_RULES = ("neutral", "f0.5", "youden", "accuracy", "precision90")
 
-#: The default rule (``aemot train-classifier``, the shipped default model).
-DEFAULT_THRESHOLD_RULE = "f0.5"
+#: The default rule (``aemot train-classifier``, the shipped default model): 0.5, which for a
+#: calibrated model (the default) is the probability carrying no evidence.
+DEFAULT_THRESHOLD_RULE = "neutral"
+
+#: Name of the calibration written to the metadata (``calibration``).
+CALIBRATION = "platt-balanced"
 
 #: beta of the ``"f0.5"`` rule: precision weighs 1/beta = 2 times as much as recall.
 F_BETA = 0.5
@@ -77,7 +88,8 @@ class TrainSettings:
     l2 : float
         L2 penalty (scikit-learn ``alpha``).
     threshold_rule : str
-        ``"f0.5"`` (the default: maximise the class-balanced F-beta score with beta = 0.5 on
+        ``"neutral"`` (the default: 0.5, the probability of no evidence for a calibrated
+        model), ``"f0.5"`` (maximise the class-balanced F-beta score with beta = 0.5 on
         validation, i.e. precision counts twice as much as recall), ``"youden"`` (maximise
         TPR - FPR on validation; the default before), ``"accuracy"`` (maximise balanced
         accuracy; the same as Youden), ``"precision90"`` (lowest threshold whose validation
@@ -90,6 +102,15 @@ class TrainSettings:
         keep the track centre ([14, 14]) fixed: 4 rotations x transpose x polarity sign
         (:func:`augment_patches`). Objects and clutter move in every direction and come in
         both contrasts, so the class does not change; validation and test are not augmented.
+        Track-frame patches (version 2) are already turned to the track's axis and polarity,
+        so for them only the symmetries that keep that frame are used: the identity and the
+        mirror across the major axis (rows), ``augment_codes``.
+    calibrate : bool
+        Fit and fold a class-balanced Platt scaling on the validation split (step 4).
+    sensor_noise : float
+        Each epoch, show this share of the training patches with sensor-like perturbations
+        (:func:`perturb_patches`: some of their pixels dropped, a few noise events added),
+        so the model does not learn one simulator's event statistics; 0 disables.
     """
 
     seed: int = 0
@@ -103,6 +124,8 @@ class TrainSettings:
     threshold_rule: str = DEFAULT_THRESHOLD_RULE
     n_threads: int = 1
     augment: bool = True
+    calibrate: bool = True
+    sensor_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if not (0 < self.test_fraction < 0.5 and 0 < self.val_fraction < 0.5):
@@ -224,6 +247,177 @@ def augment_patches(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 784)
 
 
+def augment_track_frame(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Apply one of the 4 symmetries of the track frame (patch version 2) to each patch.
+
+    A version-2 patch has the track's major axis along the columns and the ON side of its
+    polarity offset towards +columns; the sign of the minor axis is arbitrary. The symmetries
+    that keep that frame: mirroring the rows (minor axis), and mirroring the columns together
+    with flipping the polarity (the ON side stays on the right).
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        float32 ``(n, 784)`` normalised patches (centre at [14, 14]).
+    codes : numpy.ndarray
+        int ``(n,)`` in [0, 4): bit 0 = mirror the rows, bit 1 = mirror the columns and flip the
+        polarity. Code 0 is the identity.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 ``(n, 784)``.
+    """
+    a = z.reshape(-1, 28, 28)
+    out = np.empty_like(a)
+    rev = (28 - np.arange(28)) % 28  # offset d -> -d around index 14
+    for code in np.unique(codes):
+        sel = np.flatnonzero(codes == code)
+        b = a[sel]
+        if code & 1:
+            b = b[:, rev, :]
+        if code & 2:
+            b = -b[:, :, rev]
+        out[sel] = b
+    return out.reshape(-1, 784)
+
+
+def perturb_patches(z: np.ndarray, rng: np.random.Generator, share: float) -> np.ndarray:
+    """Sensor-like perturbations of normalised patches (training augmentation).
+
+    A random ``share`` of the patches gets: every non-zero pixel dropped with a probability
+    drawn per patch from U(0, 0.3) (fewer events: a dimmer object, another contrast
+    threshold), then Poisson(3) noise pixels of random sign and magnitude U(0.1, 0.5) at
+    uniform positions (shot noise, hot pixels), then the normalisation again (max |z| = 1).
+
+    Parameters
+    ----------
+    z : numpy.ndarray
+        float32 ``(n, 784)`` normalised patches (not modified).
+    rng : numpy.random.Generator
+        Source of randomness.
+    share : float
+        Share of the patches perturbed, in [0, 1].
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 ``(n, 784)``, in [-1, 1].
+    """
+    out = z.copy()
+    sel = np.flatnonzero(rng.random(z.shape[0]) < share)
+    if sel.size == 0:
+        return out
+    b = out[sel]
+    drop = rng.uniform(0.0, 0.3, (sel.size, 1))
+    b[rng.random(b.shape) < drop] = 0.0
+    n_noise = rng.poisson(3.0, sel.size)
+    rows = np.repeat(np.arange(sel.size), n_noise)
+    cols = rng.integers(0, b.shape[1], rows.size)
+    b[rows, cols] += (rng.choice(np.array([-1.0, 1.0], np.float32), rows.size)
+                      * rng.uniform(0.1, 0.5, rows.size)).astype(np.float32)
+    m = np.abs(b).max(axis=1, keepdims=True)
+    np.divide(b, m, out=b, where=m > 0)
+    out[sel] = np.clip(b, -1.0, 1.0)
+    return out
+
+
+def augment_codes(patch_version: int) -> tuple[int, object]:
+    """``(number of codes, augment function)`` for a patch geometry (see :class:`TrainSettings`)."""
+    from aemot_core.outputs import PATCH_VERSION_TRACK
+
+    if patch_version == PATCH_VERSION_TRACK:
+        return 4, augment_track_frame
+    return 16, augment_patches
+
+
+def fit_platt(y: np.ndarray, p: np.ndarray, iterations: int = 50,
+              weight: np.ndarray | None = None) -> tuple[float, float]:
+    """Class-balanced Platt scaling: ``(a, b)`` with ``sigmoid(a logit(p) + b)`` calibrated.
+
+    Maximises the class-balanced log-likelihood (both classes weigh the same in total, so the
+    result is calibrated for equal priors: ``logit`` of it is the log-likelihood ratio) by
+    Newton's method on the two parameters.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        0/1 labels, both classes present.
+    p : numpy.ndarray
+        The network's probabilities (clipped to [1e-7, 1 - 1e-7]).
+    iterations : int
+        Newton steps at most.
+    weight : numpy.ndarray, optional
+        Relative sample weights within a class (:func:`_class_weights`).
+
+    Returns
+    -------
+    (float, float)
+        ``a`` (> 0: calibration keeps the order of the scores) and ``b``.
+
+    Raises
+    ------
+    InputError
+        One class missing, or the fit gives ``a <= 0`` (scores that do not separate the
+        classes cannot be calibrated into evidence).
+    """
+    y = np.asarray(y, dtype=np.float64)
+    if y.min() == y.max():
+        raise InputError("calibration needs validation patches of both classes")
+    pc = np.clip(np.asarray(p, dtype=np.float64), 1e-7, 1 - 1e-7)
+    x = np.log(pc / (1 - pc))
+    w = _class_weights(y.astype(np.int64), weight)
+    a, b = 1.0, 0.0
+    for _ in range(iterations):
+        q = 1 / (1 + np.exp(-(a * x + b)))
+        g = w * (q - y)
+        h = w * q * (1 - q)
+        grad = np.array([(g * x).sum(), g.sum()])
+        hess = np.array([[(h * x * x).sum(), (h * x).sum()], [(h * x).sum(), h.sum()]])
+        hess += 1e-9 * np.eye(2) * max(hess.trace(), 1.0)
+        step = np.linalg.solve(hess, grad)
+        a, b = a - step[0], b - step[1]
+        if np.abs(step).max() < 1e-9:
+            break
+    if not (a > 0 and np.isfinite(a) and np.isfinite(b)):
+        raise InputError(f"calibration failed (a = {a:.3g}): the validation scores do not "
+                         f"separate the classes")
+    return float(a), float(b)
+
+
+def reliability(y: np.ndarray, p: np.ndarray, bins: int = 10) -> dict:
+    """Class-balanced reliability of probabilities ``p`` for labels ``y``.
+
+    Per equal-width bin of ``p``: the mean ``p`` and the balanced frequency of objects
+    ``f = (n1 / N1) / (n1 / N1 + n0 / N0)`` (what ``p`` should be for a model calibrated for
+    equal priors); ``ece`` is the mean ``|p - f|`` weighted by the bin's balanced mass.
+
+    Returns
+    -------
+    dict
+        ``bins``: list of ``[p_lo, p_hi, mean_p, balanced_frequency, n]``; ``ece``.
+    """
+    y = np.asarray(y).astype(np.int64)
+    p = np.asarray(p, dtype=np.float64)
+    n1, n0 = max(int((y == 1).sum()), 1), max(int((y == 0).sum()), 1)
+    edges = np.linspace(0, 1, bins + 1)
+    idx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, bins - 1)
+    rows, ece, mass_total = [], 0.0, 0.0
+    for k in range(bins):
+        sel = idx == k
+        if not sel.any():
+            continue
+        r1, r0 = (y[sel] == 1).sum() / n1, (y[sel] == 0).sum() / n0
+        f = r1 / (r1 + r0)
+        mp = float(p[sel].mean())
+        mass = 0.5 * (r1 + r0)
+        ece += mass * abs(mp - f)
+        mass_total += mass
+        rows.append([round(edges[k], 2), round(edges[k + 1], 2), round(mp, 4), round(float(f), 4),
+                     int(sel.sum())])
+    return {"bins": rows, "ece": round(ece / max(mass_total, 1e-12), 4)}
+
+
 def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
     """Decision threshold on probabilities ``p`` for labels ``y`` by ``rule``.
 
@@ -232,7 +426,11 @@ def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
 
     Rules (``prob >= threshold`` is a positive; TPR / FPR = per-class rates on ``y``):
 
-    ``"f0.5"`` (default)
+    ``"neutral"`` (default)
+        0.5: for a model calibrated for equal priors (:func:`fit_platt`) the probability at
+        which a patch is evidence for neither class; the evidence promotion then adds
+        ``logit(p)`` per verdict.
+    ``"f0.5"``
         Maximise F_beta = (1 + beta²) P R / (beta² P + R) with beta = 0.5 (:data:`F_BETA`),
         where R = TPR and P is the **class-balanced** precision TPR / (TPR + FPR), i.e. the
         precision the classifier would have if both classes were equally frequent. Balanced, because the class mix of a patch dataset is an
@@ -291,7 +489,7 @@ def choose_threshold(y: np.ndarray, p: np.ndarray, rule: str) -> float:
     """
     if rule not in THRESHOLD_RULES:
         return float(rule)
-    if y.min() == y.max():
+    if rule == "neutral" or y.min() == y.max():
         return 0.5
     cand = np.unique(np.clip(p, 1e-6, 1 - 1e-6))
     # Midpoints between consecutive distinct scores, so the threshold generalises.
@@ -346,12 +544,17 @@ def _log_loss(y: np.ndarray, p: np.ndarray, w: np.ndarray) -> float:
     return float(-(w * (y * np.log(p) + (1 - y) * np.log(1 - p))).sum() / w.sum())
 
 
-def _class_weights(y: np.ndarray) -> np.ndarray:
-    """Per-sample weights making both classes weigh the same in total (mean weight 1)."""
+def _class_weights(y: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+    """Per-sample weights making both classes weigh the same in total (mean weight 1).
+
+    ``base`` (optional, > 0) are relative weights within a class (e.g. a scarce source weighed
+    up); the classes are balanced on their sums.
+    """
     n = y.shape[0]
-    n_pos = max(int(y.sum()), 1)
-    n_neg = max(n - int(y.sum()), 1)
-    return np.where(y == 1, n / (2.0 * n_pos), n / (2.0 * n_neg))
+    b = np.ones(n) if base is None else np.asarray(base, dtype=np.float64)
+    s_pos = max(float(b[y == 1].sum()), 1e-12)
+    s_neg = max(float(b[y == 0].sum()), 1e-12)
+    return b * np.where(y == 1, n / (2.0 * s_pos), n / (2.0 * s_neg))
 
 
 def _snapshot(est) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -363,6 +566,7 @@ def train_classifier(
     settings: TrainSettings = TrainSettings(),
     *,
     extra_metadata: dict | None = None,
+    sample_weight: np.ndarray | None = None,
 ) -> TrainResult:
     """Train the paper's MLP on a patch dataset and export it to ONNX.
 
@@ -374,6 +578,10 @@ def train_classifier(
         Hyper-parameters and seed.
     extra_metadata : dict, optional
         More ``metadata_props`` entries (e.g. the command line).
+    sample_weight : numpy.ndarray, optional
+        float ``(n,)`` > 0: relative weight of each sample within its class (e.g. scarce real
+        recordings weighed up), in training, epoch selection and calibration; the classes are
+        still balanced. Test metrics are unweighted.
 
     Returns
     -------
@@ -409,7 +617,13 @@ def train_classifier(
     x_tr, y_tr = x_all[train_idx], y_all[train_idx]
     x_va, y_va = x_all[val_idx], y_all[val_idx]
     x_te, y_te = x_all[test_idx], y_all[test_idx]
-    w_tr, w_va = _class_weights(y_tr), _class_weights(y_va)
+    if sample_weight is not None:
+        sample_weight = np.asarray(sample_weight, dtype=np.float64)
+        if sample_weight.shape != y_all.shape or not (sample_weight > 0).all():
+            raise InputError(f"sample_weight must hold {y_all.shape[0]} positive weights")
+    base_tr = None if sample_weight is None else sample_weight[train_idx]
+    base_va = None if sample_weight is None else sample_weight[val_idx]
+    w_tr, w_va = _class_weights(y_tr, base_tr), _class_weights(y_va, base_va)
     est = MLPClassifier(
         hidden_layer_sizes=HIDDEN,
         activation="relu",
@@ -426,9 +640,12 @@ def train_classifier(
         # partial_fit does exactly one epoch per call; "did not converge" is expected.
         warnings.simplefilter("ignore", ConvergenceWarning)
         aug_rng = np.random.default_rng([settings.seed, 1])
+        n_codes, augment = augment_codes(ds.patch_version)
         for epoch in range(settings.max_epochs):
-            x_ep = (augment_patches(x_tr, aug_rng.integers(0, 16, x_tr.shape[0]))
+            x_ep = (augment(x_tr, aug_rng.integers(0, n_codes, x_tr.shape[0]))
                     if settings.augment else x_tr)
+            if settings.sensor_noise > 0:
+                x_ep = perturb_patches(x_ep, aug_rng, settings.sensor_noise)
             est.partial_fit(x_ep, y_tr, sample_weight=w_tr, classes=np.array([0, 1]))
             loss = _log_loss(y_va, est.predict_proba(x_va)[:, 1], w_va)
             history.append(round(loss, 5))
@@ -438,13 +655,27 @@ def train_classifier(
                 break
         est.coefs_, est.intercepts_ = best  # type: ignore[misc]
         p_va = est.predict_proba(x_va)[:, 1]
+        calibration = None
+        if settings.calibrate:
+            raw_test = reliability(y_te, est.predict_proba(x_te)[:, 1])
+            a, b = fit_platt(y_va, p_va, weight=base_va)
+            # fold into the output unit: sigmoid(a (h W + c) + b) = sigmoid(h (a W) + (a c + b))
+            est.coefs_[-1] = est.coefs_[-1] * a
+            est.intercepts_[-1] = est.intercepts_[-1] * a + b
+            p_va = est.predict_proba(x_va)[:, 1]
+            calibration = {"method": CALIBRATION, "a": a, "b": b,
+                           "fitted_on": "validation split, classes weighted equally",
+                           "test_before": raw_test}
         p_te = est.predict_proba(x_te)[:, 1]
     threshold = choose_threshold(y_va, p_va, settings.threshold_rule)
     test = binary_metrics(y_te, p_te, threshold)
+    if calibration is not None:
+        calibration["test_after"] = reliability(y_te, p_te)
     seconds = time.perf_counter() - t0
     metrics = {
         "threshold": threshold,
         "threshold_rule": settings.threshold_rule,
+        "calibration": calibration,
         "test": test,
         "validation": binary_metrics(y_va, p_va, threshold),
         "n_train": int(train_idx.shape[0]),
@@ -490,7 +721,7 @@ def _metadata(ds: PatchDataset, s: TrainSettings, m: dict) -> dict[str, str]:
         {k: sc.get(k) for k in ("name", "path", "seed", "preset", "sha256") if k in sc}
         for sc in ds.provenance.get("scenes", [])
     ]
-    return {
+    out = {
         "threshold": f"{m['threshold']:.6f}",
         "threshold_rule": s.threshold_rule,
         "accuracy": f"{t['accuracy']:.6f}",
@@ -509,6 +740,7 @@ def _metadata(ds: PatchDataset, s: TrainSettings, m: dict) -> dict[str, str]:
         "date": _training_date(),
         "normalisation": NORMALISATION,
         "input_layout": INPUT_LAYOUT,
+        "patch_version": str(ds.patch_version),
         "architecture": "784-128-64-1 relu relu sigmoid",
         "trainer": f"sklearn.MLPClassifier adam (scikit-learn {sklearn.__version__})",
         "train_settings": json.dumps(s.__dict__, sort_keys=True),
@@ -517,6 +749,12 @@ def _metadata(ds: PatchDataset, s: TrainSettings, m: dict) -> dict[str, str]:
         "aemot_version": __version__,
         "python": platform.python_version(),
     }
+    cal = m.get("calibration")
+    if cal is not None:
+        out.update({"calibration": cal["method"], "calibration_a": f"{cal['a']:.6f}",
+                    "calibration_b": f"{cal['b']:.6f}",
+                    "calibration_ece_test": f"{cal['test_after']['ece']:.4f}"})
+    return out
 
 
 def _trim(obj: object, limit: int = 50) -> object:

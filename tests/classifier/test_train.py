@@ -94,8 +94,15 @@ def _overlapping_scores(n_pos=2000, n_neg=1000, seed=0):
     return y, 1 / (1 + np.exp(-logit))
 
 
-def test_f05_rule_is_the_default_and_favours_precision():
-    assert DEFAULT_THRESHOLD_RULE == "f0.5" == TrainSettings().threshold_rule
+def test_neutral_rule_is_the_default_of_a_calibrated_model():
+    """A calibrated model (the default) decides at 0.5, the probability of no evidence."""
+    assert DEFAULT_THRESHOLD_RULE == "neutral" == TrainSettings().threshold_rule
+    assert TrainSettings().calibrate
+    y, p = _overlapping_scores()
+    assert choose_threshold(y, p, "neutral") == 0.5
+
+
+def test_f05_rule_favours_precision():
     assert {"f0.5", "youden", "accuracy", "precision90"} <= set(THRESHOLD_RULES)
     y, p = _overlapping_scores()
     thr_f, thr_y = choose_threshold(y, p, "f0.5"), choose_threshold(y, p, "youden")
