@@ -345,7 +345,8 @@ _V1: dict[str, Any] = {
                    "rule_min_contrast": 0.0, "rule_min_local_contrast": 0.0,
                    "max_pixel_share": 1.0, "promotion": "fifo",
                    "rule_verdict_events": 20, "early_requests": False,
-                   "rule_verdict_max_gap_ms": 0.0, "rule_keep_contrast_fraction": 1.0},
+                   "rule_verdict_max_gap_ms": 0.0, "rule_keep_contrast_fraction": 1.0,
+                   "patch_frame": "sensor"},
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -427,10 +428,13 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 
 
 def load_config(path: str | Path | None = None, preset: str = "bees",
-                overrides: dict[str, Any] | None = None) -> AemotConfig:
-    """Build a configuration: preset, then a file (if any), then overrides.
+                overrides: dict[str, Any] | None = None,
+                defaults: dict[str, Any] | None = None) -> AemotConfig:
+    """Build a configuration: preset, then ``defaults``, then a file (if any), then overrides.
 
-    A file may name its own base with a top-level ``preset: NAME`` key.
+    A file may name its own base with a top-level ``preset: NAME`` key. ``defaults`` are nested
+    values that replace the preset's but yield to the file and the overrides (e.g. the
+    validation settings a classifier model recommends, which a user's own choice beats).
     """
     file_data: dict[str, Any] = {}
     if path is not None:
@@ -439,6 +443,8 @@ def load_config(path: str | Path | None = None, preset: str = "bees",
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
     data = deep_merge(AemotConfig().model_dump(), PRESETS[preset])
+    if defaults:
+        data = deep_merge(data, defaults)
     data = deep_merge(data, file_data)
     if overrides:
         data = deep_merge(data, overrides)
@@ -466,8 +472,9 @@ def parse_set(values: tuple[str, ...]) -> dict[str, Any]:
 
 
 def build_config(config_path: str | None, preset: str, set_: tuple[str, ...],
-                 extra: dict[str, Any] | None = None) -> AemotConfig:
-    """A configuration from a preset, a file, ``--set`` pairs and then ``extra`` overrides.
+                 extra: dict[str, Any] | None = None,
+                 defaults: dict[str, Any] | None = None) -> AemotConfig:
+    """A configuration from a preset, ``defaults``, a file, ``--set`` pairs and then ``extra``.
 
     Raises :class:`ConfigError` (bad ``--set`` syntax, unknown preset, invalid values).
     """
@@ -475,19 +482,22 @@ def build_config(config_path: str | None, preset: str, set_: tuple[str, ...],
     if extra:
         for sec, vals in extra.items():
             overrides.setdefault(sec, {}).update(vals)
-    return load_config(config_path, preset=preset, overrides=overrides)
+    return load_config(config_path, preset=preset, overrides=overrides, defaults=defaults)
 
 
 def tracking_config(config_path: str | None, preset: str, set_, mode: str,
-                    threshold: float | None = None, sample_us: int | None = None) -> AemotConfig:
+                    threshold: float | None = None, sample_us: int | None = None,
+                    model_validation: dict[str, Any] | None = None) -> AemotConfig:
     """The tracker configuration of ``aemot track`` and of the tracker service.
 
-    Precedence: preset < config file < ``--set`` < validation mode, verdict threshold and sample
-    tick given as options.
+    Precedence: preset < the classifier model's recommended ``validation`` settings
+    (``model_validation``, e.g. its evidence thresholds) < config file < ``--set`` < validation
+    mode, verdict threshold and sample tick given as options.
     """
     extra: dict[str, Any] = {"validation": {"mode": mode}}
     if threshold is not None:
         extra["validation"]["threshold"] = threshold
     if sample_us is not None:
         extra["output"] = {"sample_us": sample_us}
-    return build_config(config_path, preset, tuple(set_), extra)
+    defaults = {"validation": dict(model_validation)} if model_validation else None
+    return build_config(config_path, preset, tuple(set_), extra, defaults)

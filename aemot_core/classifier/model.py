@@ -13,8 +13,14 @@ Graph contract (what :class:`PatchClassifier` accepts):
   :func:`aemot_core.classifier.normalize.normalize_patches`;
 * first output: the probability, shape ``[N, 1]`` or ``[N]``;
 * ``metadata_props``: ``normalisation`` (required; must be one this code implements),
-  ``threshold`` (decision threshold in (0, 1); 0.5 if absent), ``threshold_rule`` (how
-  training chose it, informative only), plus training provenance
+  ``patch_version`` (the patch geometry the model was trained on,
+  :data:`~aemot_core.outputs.PATCH_VERSION_SENSOR` = 1 or
+  :data:`~aemot_core.outputs.PATCH_VERSION_TRACK` = 2; absent = 1, the only geometry before
+  version 2 existed), ``threshold`` (decision threshold in (0, 1); 0.5 if absent),
+  ``threshold_rule`` (how training chose it, informative only), optionally the calibration
+  (``calibration``, ``calibration_a``, ``calibration_b``: informative, already folded into the
+  graph) and the recommended evidence thresholds (``evidence_promote``, ``evidence_reject``,
+  see :meth:`PatchClassifier.validation_defaults`), plus training provenance
   (``accuracy``, ``roc_auc``, ``n_train``, ``dataset_sha256``, ``seed``, ``date``, ...).
 
 Models built by :func:`build_mlp_onnx` name the input ``patch`` and the output ``prob``.
@@ -38,6 +44,7 @@ from aemot_core.classifier.normalize import (
     normalize_patches,
 )
 from aemot_core.errors import ModelError
+from aemot_core.outputs import PATCH_VERSION_SENSOR, PATCH_VERSION_TRACK, patch_version
 
 logger = logging.getLogger(__name__)
 
@@ -58,16 +65,42 @@ _FIX_HINT = (
 )
 
 
-def default_model_path() -> Path:
-    """Return the path of the default model shipped in the package.
+#: Patch geometry versions this code knows -> the ``validation.patch_frame`` that makes them.
+PATCH_FRAMES = {PATCH_VERSION_SENSOR: "sensor", PATCH_VERSION_TRACK: "track"}
+
+#: Shipped model per patch frame: the current default (track frame, patch version 2) and the
+#: version-1 model (sensor frame), which ``--preset v1`` uses to reproduce version 1.
+_SHIPPED = {"track": "default.onnx", "sensor": "v1.onnx"}
+
+#: Validation settings a model may recommend in its metadata (see
+#: :meth:`PatchClassifier.validation_defaults`).
+RECOMMENDED_KEYS = ("evidence_promote", "evidence_reject")
+
+
+def default_model_path(patch_frame: str = "track") -> Path:
+    """Return the path of the model shipped in the package for a patch frame.
+
+    Parameters
+    ----------
+    patch_frame : {"track", "sensor"}
+        ``validation.patch_frame`` of the tracker: ``"track"`` (patch version 2, the default
+        configuration) gives ``models/default.onnx``; ``"sensor"`` (version 1, ``--preset v1``)
+        gives ``models/v1.onnx``, the version-1 default model.
 
     Returns
     -------
     pathlib.Path
-        ``aemot_core/classifier/models/default.onnx`` (it may be missing in a source tree
-        where it has not been trained yet; :class:`PatchClassifier` then says so).
+        The model file (it may be missing in a source tree where it has not been trained yet;
+        :class:`PatchClassifier` then says so).
+
+    Raises
+    ------
+    ModelError
+        If ``patch_frame`` is not one of the known frames.
     """
-    return Path(__file__).resolve().parent / "models" / "default.onnx"
+    if patch_frame not in _SHIPPED:
+        raise ModelError(f"unknown patch frame {patch_frame!r}; expected one of {list(_SHIPPED)}")
+    return Path(__file__).resolve().parent / "models" / _SHIPPED[patch_frame]
 
 
 def build_mlp_onnx(
@@ -162,12 +195,43 @@ def save_model(model: onnx.ModelProto, path: str | Path) -> Path:  # noqa: F821
     return path
 
 
+def add_model_metadata(path: str | Path, metadata: Mapping[str, object]) -> Path:
+    """Add or replace ``metadata_props`` entries of an ONNX model file (the graph is unchanged).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The model file; rewritten in place.
+    metadata : mapping
+        Entries to set (values converted with ``str``).
+
+    Returns
+    -------
+    pathlib.Path
+        The file.
+
+    Raises
+    ------
+    ModelError
+        The file is missing or not a valid ONNX model.
+    """
+    from onnx import helper
+
+    path = Path(path)
+    proto = _load_proto(path)
+    props = {p.key: p.value for p in proto.metadata_props}
+    props.update({k: str(v) for k, v in metadata.items()})
+    del proto.metadata_props[:]
+    helper.set_model_props(proto, props)
+    return save_model(proto, path)
+
+
 def _load_proto(path: Path) -> onnx.ModelProto:  # noqa: F821
     """Parse and check an ONNX file, turning every failure into a :class:`ModelError`."""
     import onnx
 
     if not path.exists():
-        if path == default_model_path():
+        if path in (default_model_path(f) for f in _SHIPPED):
             raise ModelError(
                 f"the default classifier model {path} is not installed; reinstall aemot, pass "
                 "--classifier MODEL.onnx, or use --no-classifier"
@@ -257,7 +321,13 @@ class PatchClassifier:
     Parameters
     ----------
     model_path : str or pathlib.Path, optional
-        ONNX model file; ``None`` selects :func:`default_model_path`.
+        ONNX model file; ``None`` selects the shipped model for ``patch_frame``
+        (:func:`default_model_path`).
+    patch_frame : {"track", "sensor"}, optional
+        The tracker's ``validation.patch_frame``. When given, a model trained on another patch
+        geometry is refused (its ``patch_version`` must be the frame's, see
+        :func:`aemot_core.outputs.patch_version`); ``None`` does not check (the caller does,
+        :meth:`check_patch_frame`) and selects the track-frame default model.
     intra_op_num_threads : int
         onnxruntime threads for one inference call (default 1: the tracker and the service
         run one classifier per process, and cores are better spent on other processes).
@@ -274,12 +344,16 @@ class PatchClassifier:
         Decision threshold from the metadata (``prob >= threshold`` means "object").
     normalisation : str
         The normalisation named by the model (one of the known ones).
+    patch_version : int
+        The patch geometry the model was trained on (metadata ``patch_version``, 1 if absent).
 
     Raises
     ------
     ModelError
         If the file is missing, corrupt, has the wrong input or output shape, names an unknown
-        normalisation or a bad threshold. The message says what is wrong and how to fix it.
+        normalisation or patch version, was trained on another patch geometry than
+        ``patch_frame`` makes, or has a bad threshold or recommended setting. The message says
+        what is wrong and how to fix it.
 
     Examples
     --------
@@ -292,6 +366,7 @@ class PatchClassifier:
         self,
         model_path: str | Path | None = None,
         *,
+        patch_frame: str | None = None,
         intra_op_num_threads: int = 1,
         batch_size: int = 16384,
     ) -> None:
@@ -301,7 +376,8 @@ class PatchClassifier:
             raise ModelError(f"intra_op_num_threads must be >= 1, got {intra_op_num_threads}")
         if batch_size < 1:
             raise ModelError(f"batch_size must be >= 1, got {batch_size}")
-        self.path = Path(model_path) if model_path is not None else default_model_path()
+        self.path = (Path(model_path) if model_path is not None
+                     else default_model_path(patch_frame or "track"))
         proto = _load_proto(self.path)
         self._tail = _input_shape_for(self.path, proto)
         self.metadata = {p.key: p.value for p in proto.metadata_props}
@@ -320,7 +396,11 @@ class PatchClassifier:
                 f"; upgrade aemot or {_FIX_HINT}"
             )
         self.normalisation = norm
+        self.patch_version = self._parse_patch_version(self.metadata.get("patch_version"))
+        if patch_frame is not None:
+            self.check_patch_frame(patch_frame)
         self.threshold = self._parse_threshold(self.metadata.get("threshold"))
+        self._recommended = self._parse_recommended()
         #: How the training chose :attr:`threshold` (metadata ``threshold_rule``, e.g.
         #: ``"f0.5"``); None for models that do not say.
         self.threshold_rule = self.metadata.get("threshold_rule")
@@ -342,9 +422,85 @@ class PatchClassifier:
         self.batch_size = int(batch_size)
         self.intra_op_num_threads = int(intra_op_num_threads)
         logger.info(
-            "classifier %s loaded (normalisation %s, threshold %.3f, threads %d)",
-            self.path, norm, self.threshold, self.intra_op_num_threads,
+            "classifier %s loaded (normalisation %s, patch version %d, threshold %.3f, "
+            "threads %d)", self.path, norm, self.patch_version, self.threshold,
+            self.intra_op_num_threads,
         )
+
+    def _parse_patch_version(self, raw: str | None) -> int:
+        if raw is None:
+            return PATCH_VERSION_SENSOR  # models made before version 2 existed
+        try:
+            v = int(raw)
+        except ValueError:
+            v = -1
+        if v not in PATCH_FRAMES:
+            raise ModelError(
+                f"classifier model {self.path} was trained on patch version {raw!r}, which this "
+                f"version of aemot does not make (known: {sorted(PATCH_FRAMES)}); upgrade aemot "
+                f"or {_FIX_HINT}"
+            )
+        return v
+
+    def check_patch_frame(self, patch_frame: str) -> None:
+        """Refuse the model if the tracker's patches have another geometry than its training's.
+
+        Parameters
+        ----------
+        patch_frame : {"track", "sensor"}
+            The tracker's ``validation.patch_frame``.
+
+        Raises
+        ------
+        ModelError
+            The model's ``patch_version`` is not ``patch_version(patch_frame)``; the message
+            names both geometries and the two ways out (a matching model, or the matching
+            ``validation.patch_frame``).
+        """
+        want = patch_version(patch_frame)
+        if self.patch_version == want:
+            return
+        own = PATCH_FRAMES[self.patch_version]
+        raise ModelError(
+            f"classifier model {self.path} was trained on patch version {self.patch_version} "
+            f"(validation.patch_frame={own}) but the tracker makes version-{want} patches "
+            f"(validation.patch_frame={patch_frame}): the model would misread them. Use a model "
+            f"trained on version-{want} patches (omit the model path for the shipped one, or "
+            f"retrain with `aemot patches` and `aemot train-classifier` under this "
+            f"configuration), or track with --set validation.patch_frame={own}"
+        )
+
+    def _parse_recommended(self) -> dict[str, float]:
+        out = {}
+        for key in RECOMMENDED_KEYS:
+            raw = self.metadata.get(key)
+            if raw is None:
+                continue
+            try:
+                v = float(raw)
+            except ValueError:
+                v = math.nan
+            if not (v > 0 and math.isfinite(v)):
+                raise ModelError(
+                    f"classifier model {self.path}: metadata {key} {raw!r} is not a positive "
+                    f"number; fix the metadata or {_FIX_HINT}"
+                )
+            out[key] = v
+        return out
+
+    def validation_defaults(self) -> dict[str, float]:
+        """The validation settings the model recommends, to apply under the user's own.
+
+        Returns
+        -------
+        dict
+            ``evidence_promote`` / ``evidence_reject`` (``validation`` section) where the
+            metadata holds them: the thresholds of the evidence test measured for this model
+            (calibrated output, false-promotion rate of whole clutter tracks; the card says
+            how). Empty for models that recommend nothing. The decision threshold is
+            :attr:`threshold`, applied as before.
+        """
+        return dict(self._recommended)
 
     def _parse_threshold(self, raw: str | None) -> float:
         if raw is None:
@@ -418,7 +574,7 @@ class PatchClassifier:
     def __repr__(self) -> str:
         return (
             f"PatchClassifier({str(self.path)!r}, normalisation={self.normalisation!r}, "
-            f"threshold={self.threshold:.3f})"
+            f"patch_version={self.patch_version}, threshold={self.threshold:.3f})"
         )
 
 
@@ -446,3 +602,39 @@ class ConstantClassifier:
         return np.full(n, self.probability, dtype=np.float32)
 
     __call__ = predict
+
+
+def classifier_and_config(model_path, make_config):
+    """Load the classifier a tracker configuration needs, and that configuration.
+
+    The one place where ``aemot track`` and the tracker service pair a model with a tracker
+    configuration: the model is chosen for the configuration's ``validation.patch_frame``
+    (when no path is given) and refused if it was trained on another patch geometry; its
+    threshold and recommended validation settings go into the configuration.
+
+    Parameters
+    ----------
+    model_path : str or pathlib.Path or None
+        The model; None = the shipped model for the configuration's patch frame.
+    make_config : callable
+        ``make_config(model_threshold, model_validation) -> AemotConfig``: builds the tracker
+        configuration given the model's threshold (float or None) and its recommended
+        ``validation`` settings (dict or None; :meth:`PatchClassifier.validation_defaults`),
+        applying the caller's own precedence (e.g. :func:`aemot_core.config.tracking_config`).
+
+    Returns
+    -------
+    (PatchClassifier, AemotConfig)
+
+    Raises
+    ------
+    ModelError
+        The model cannot be loaded or does not fit the configuration's patch geometry.
+    ConfigError
+        From ``make_config``.
+    """
+    frame = make_config(None, None).validation.patch_frame
+    clf = PatchClassifier(model_path, patch_frame=frame)
+    cfg = make_config(float(clf.threshold), clf.validation_defaults() or None)
+    clf.check_patch_frame(cfg.validation.patch_frame)
+    return clf, cfg

@@ -45,14 +45,19 @@ class TrackFailure(click.ClickException):
     exit_code = 2
 
 
-def make_classify(model_path: str | None, no_classifier: bool):
-    """Return (classify callable or None, model threshold or None, description)."""
-    if no_classifier:
-        return None, None, "rule (no classifier)"
-    from aemot_core.classifier import PatchClassifier
+def make_classify(model_path: str | None, no_classifier: bool, make_config):
+    """Return ``(classify callable or None, tracker configuration, description)``.
 
-    clf = PatchClassifier(model_path)
-    return clf.predict, float(clf.threshold), f"classifier {clf.path.name}"
+    ``make_config(model_threshold, model_validation)`` builds the configuration
+    (:func:`aemot_core.classifier.model.classifier_and_config`: the model fits its patch frame
+    and lends it its threshold and recommended validation settings).
+    """
+    if no_classifier:
+        return None, make_config(None, None), "rule (no classifier)"
+    from aemot_core.classifier.model import classifier_and_config
+
+    clf, cfg = classifier_and_config(model_path, make_config)
+    return clf.predict, cfg, f"classifier {clf.path.name}"
 
 
 def process_age_s() -> float | None:
@@ -273,9 +278,14 @@ def _run(input_path, output, open_kwargs, t_start, t_end, absolute_time, roi, sa
     if t0_us is not None and t1_us is not None and t1_us <= t0_us:
         raise TrackFailure(f"--t-end {t_end} is not after --t-start {t_start}")
     region = parse_roi(roi, src.width, src.height) if roi else None
-    classify, model_thr, vdesc = make_classify(model_path, no_classifier)
-    cfg = tracking_config(config_path, preset, set_, "rule" if no_classifier else "classifier",
-                          threshold if threshold is not None else model_thr, sample_us)
+
+    def make_config(model_thr, model_validation):
+        return tracking_config(config_path, preset, set_,
+                               "rule" if no_classifier else "classifier",
+                               threshold if threshold is not None else model_thr, sample_us,
+                               model_validation)
+
+    classify, cfg, vdesc = make_classify(model_path, no_classifier, make_config)
     tw, th = (region.width, region.height) if region else (src.width, src.height)
     tracker = Tracker(cfg, tw, th, on_invalid=on_invalid)
     sliced = SliceStats()

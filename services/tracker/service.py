@@ -70,17 +70,25 @@ def load_core(cfg: TrackerServiceConfig) -> tuple[Any, Any]:
     ------
     ConfigError
         Unknown plug-in, or a bad tracker configuration.
+    ModelError
+        The classifier model cannot be read or was trained on another patch geometry.
     """
     from aemot_core.config import tracking_config
 
-    thr = cfg.threshold
-    if thr is None and cfg.validation == "classifier":
-        from aemot_core.classifier import PatchClassifier
+    def make_config(model_thr, model_validation):
+        # the same configuration as `aemot track` with the same options
+        thr = cfg.threshold if cfg.threshold is not None else model_thr
+        return tracking_config(cfg.core_config, cfg.preset, cfg.set_overrides, cfg.validation,
+                               thr, cfg.sample_us, model_validation)
 
-        thr = float(PatchClassifier(cfg.model_path).threshold)
-    # the same configuration as `aemot track` with the same options
-    core_cfg = tracking_config(cfg.core_config, cfg.preset, cfg.set_overrides, cfg.validation,
-                               thr, cfg.sample_us)
+    if cfg.validation == "classifier":
+        from aemot_core.classifier.model import classifier_and_config
+
+        # the workers' model: its patch geometry must be the tracker's; it lends its threshold
+        # and recommended evidence thresholds
+        _, core_cfg = classifier_and_config(cfg.model_path, make_config)
+    else:
+        core_cfg = make_config(None, None)
     return load_factory(cfg.tracker_impl, "tracker implementation"), core_cfg
 
 
