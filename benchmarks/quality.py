@@ -71,6 +71,8 @@ GROUPS = {"default": ("swarm", "sparse", "dense", "clutter"),
 GROUPS["all"] = GROUPS["default"] + GROUPS["diverse"]
 _RANDOM_PREFIX = "random-"
 CHUNK_EVENTS = 1_000_000
+#: ``--model``: the classifier of the classifier variants (None = the shipped default).
+MODEL: Path | None = None
 
 #: Validation variants: name -> (validation overrides, uses the classifier).
 VARIANTS: dict[str, tuple[dict, bool]] = {
@@ -146,13 +148,20 @@ def run_tracker(scene_dir: Path, variant: str, out_csv: Path) -> dict:
     overrides: dict = {"validation": dict(vov)}
     model = None
     if uses_classifier:
-        from aemot_core.classifier import PatchClassifier
+        from aemot_core.classifier.model import classifier_and_config
 
-        clf = PatchClassifier()
+        # as `aemot track`: the model fits the patch frame, lends its threshold and its
+        # recommended evidence thresholds
+        clf, cfg = classifier_and_config(MODEL, lambda thr, mv: load_config(
+            None, preset="bees", defaults={"validation": mv} if mv else None,
+            overrides={"validation": {**overrides["validation"],
+                                      **({"threshold": thr} if thr is not None else {})}}))
         classify = clf.predict
-        overrides["validation"]["threshold"] = float(clf.threshold)
-        model = clf.path.name
-    cfg = load_config(None, preset="bees", overrides=overrides)
+        overrides["validation"] = {**(clf.validation_defaults()), **overrides["validation"],
+                                   "threshold": float(clf.threshold)}
+        model = str(MODEL) if MODEL is not None else clf.path.name
+    else:
+        cfg = load_config(None, preset="bees", overrides=overrides)
     tracker = Tracker(cfg, scene.width, scene.height)
     ev = scene.events
     chunks = (np.asarray(ev[i:i + CHUNK_EVENTS]) for i in range(0, ev.shape[0], CHUNK_EVENTS))
@@ -272,10 +281,14 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"Comma-separated validation variants, of {', '.join(VARIANTS)}.")
     ap.add_argument("--duration-s", type=float, default=None,
                     help="Scene length (default: each preset's own, 3 s for the original four).")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="ONNX model of the classifier variants (default: the shipped one).")
     ap.add_argument("--cache", type=Path, default=REPO / "build" / "quality")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    global MODEL
+    MODEL = a.model
     presets = expand_presets(a.presets)
     variants = [v for v in a.variants.split(",") if v]
     unknown = [v for v in variants if v not in VARIANTS]
