@@ -768,6 +768,30 @@ def _trim(obj: object, limit: int = 50) -> object:
     return obj
 
 
+def dedupe_configs(provenance: dict) -> dict:
+    """A copy of a dataset provenance with one tracker configuration instead of one per scene.
+
+    The configuration is large: every ``config`` entry, at any depth of ``parts`` (datasets
+    merged from merged datasets), is removed and the first one found (depth first) is kept at
+    the top level. ``provenance`` is not modified.
+    """
+    found: list[dict] = []
+
+    def strip(node: dict) -> dict:
+        node = dict(node)
+        cfg = node.pop("config", None)
+        if cfg is not None:
+            found.append(cfg)
+        if "parts" in node:
+            node["parts"] = [strip(p) if isinstance(p, dict) else p for p in node["parts"]]
+        return node
+
+    out = strip(provenance)
+    if found:
+        out["config"] = found[0]
+    return out
+
+
 def write_model_card(model_path, result: TrainResult, ds: PatchDataset, metadata: dict):
     """Write ``MODEL.json`` next to a model: metadata, metrics and the dataset provenance.
 
@@ -791,15 +815,7 @@ def write_model_card(model_path, result: TrainResult, ds: PatchDataset, metadata
 
     model_path = Path(model_path)
     m = result.metrics
-    prov = dict(ds.provenance)
-    # The tracker configuration is large: keep one copy (the first), not one per scene.
-    parts = [dict(p) for p in prov.get("parts", [])]
-    configs = [prov.pop("config", None)] + [p.pop("config", None) for p in parts]
-    config = next((c for c in configs if c is not None), None)
-    if parts:
-        prov["parts"] = parts
-    if config is not None:
-        prov["config"] = config
+    prov = dedupe_configs(ds.provenance)
     card = {
         "model": model_path.name,
         "metadata": metadata,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import onnx
 import pytest
@@ -136,3 +138,17 @@ def test_refuses_tiny_or_one_class_data():
         train_classifier(PatchDataset(p, np.zeros(30), empty_meta(30), {}))
     with pytest.raises(InputError, match="threshold_rule"):
         TrainSettings(threshold_rule="best")
+
+
+def test_model_card_keeps_one_tracker_configuration():
+    from aemot_core.classifier.train import dedupe_configs
+
+    prov = {"source": "concat", "parts": [
+        {"source": "concat", "parts": [{"name": "a", "config": {"k": 1}},
+                                       {"name": "b", "config": {"k": 2}}]},
+        {"name": "c", "config": {"k": 3}}]}
+    out = dedupe_configs(prov)
+    assert out["config"] == {"k": 1}
+    assert "config" not in json.dumps(out["parts"])
+    assert [p["name"] for p in out["parts"][0]["parts"]] == ["a", "b"]
+    assert prov["parts"][1]["config"] == {"k": 3}      # the input is left alone
