@@ -9,8 +9,9 @@ Usage::
     python benchmarks/quality.py --presets sparse,dense --duration-s 1 --variants rule-ref,rule
     python benchmarks/quality.py --cache build/quality --out benchmarks/results
 
-``--presets`` takes preset names, the groups of :data:`GROUPS` and ``random-N`` (the random
-scene of seed N). Each scene lasts its preset's duration unless ``--duration-s`` is given (the
+``--presets`` takes preset names, the groups of :data:`GROUPS`, ``random-N`` (the random
+scene of seed N) and ``NAME@N`` (preset NAME at seed N, e.g. ``swarm@21``, a seed no training or
+threshold choice used). Each scene lasts its preset's duration unless ``--duration-s`` is given (the
 original four are 3 s; ``fast_blob`` and ``sparks`` 1 s: they make 5-10 M events per second).
 
 For every preset: simulate it with the fixed seed of :data:`SEEDS` (seeds 9001-9007 are
@@ -70,6 +71,8 @@ GROUPS = {"default": ("swarm", "sparse", "dense", "clutter"),
           "diverse": ("stars", "fast_blob", "traffic", "sparks", "people", "garden")}
 GROUPS["all"] = GROUPS["default"] + GROUPS["diverse"]
 _RANDOM_PREFIX = "random-"
+#: ``NAME@N``: preset NAME simulated with seed N instead of its :data:`SEEDS` one.
+_SEED_SEP = "@"
 CHUNK_EVENTS = 1_000_000
 #: ``--model``: the classifier of the classifier variants (None = the shipped default).
 MODEL: Path | None = None
@@ -84,9 +87,11 @@ VARIANTS: dict[str, tuple[dict, bool]] = {
 
 
 def seed_of(preset: str) -> int:
-    """The scene seed of a preset (``random-N``: N)."""
+    """The scene seed of a preset (``random-N``: N; ``NAME@N``: N)."""
     if preset.startswith(_RANDOM_PREFIX):
         return int(preset[len(_RANDOM_PREFIX):])
+    if _SEED_SEP in preset:
+        return int(preset.split(_SEED_SEP, 1)[1])
     return SEEDS[preset]
 
 
@@ -95,7 +100,7 @@ def spec_of(preset: str, duration_s: float | None):
     overrides = {} if duration_s is None else {"duration_s": duration_s}
     if preset.startswith(_RANDOM_PREFIX):
         return preset_spec("random", overrides, seed=seed_of(preset))
-    return preset_spec(preset, overrides)
+    return preset_spec(preset.split(_SEED_SEP, 1)[0], overrides)
 
 
 def expand_presets(text: str) -> list[str]:
@@ -109,11 +114,14 @@ def expand_presets(text: str) -> list[str]:
             out.append(item)
         elif item.startswith(_RANDOM_PREFIX) and item[len(_RANDOM_PREFIX):].isdigit():
             out.append(item)
+        elif (_SEED_SEP in item and item.split(_SEED_SEP, 1)[0] in SEEDS
+              and item.split(_SEED_SEP, 1)[1].isdigit()):
+            out.append(item)
         else:
             bad.append(item)
     if bad:
         raise SystemExit(f"unknown preset(s) {bad}: choose from {sorted(SEEDS)}, the groups "
-                         f"{sorted(GROUPS)} or random-N")
+                         f"{sorted(GROUPS)}, random-N or NAME@SEED")
     return list(dict.fromkeys(out))
 
 
