@@ -122,10 +122,13 @@ def _settings():
 TRAIN_SETTINGS = _settings()
 
 #: Target false-promotion rate of a clutter track (per track that gets a verdict). 1e-3 is not
-#: reached by A <= 20 (measured on the threshold scenes with the candidate models: 0.0037 at
-#: A = 15, 0.0050 at A = 10): one clutter track's verdicts are correlated, so its evidence does
-#: not grow like Wald's independent sum and the rate falls slowly with A.
-TARGET_ALPHA = 5e-3
+#: reached by A <= 20 (0.0031 at A = 20 on the threshold scenes): one clutter track's verdicts
+#: are correlated, so its evidence does not grow like Wald's independent sum and the rate falls
+#: slowly with A. 0.0065 (A = 10 for the shipped model) was chosen between 0.005 (A = 13) and
+#: 0.0076 (A = 7.5) on benchmarks/quality.py (swarm, sparse, dense, clutter at seeds 11-14)
+#: and the real tune split: 0.005 delays promotion past the swarm's 50 ms latency floor and
+#: costs recall (sparse, dense, walking), 0.0076 costs swarm precision (0.949).
+TARGET_ALPHA = 6.5e-3
 #: Grid of evidence_promote values measured.
 PROMOTE_GRID = tuple(np.round(np.arange(2.5, 20.01, 0.5), 2))
 
@@ -315,12 +318,16 @@ def build_default(work: Path, out: Path, reuse: bool = False) -> dict:
     for tag, verdicts in ROUNDS:
         path = work / f"patches_{tag}.npz"
         t1 = time.perf_counter()
+        summary_path = work / f"patches_{tag}.json"
         if reuse and path.is_file():
             parts.append(load_dataset(path))
+            if summary_path.is_file():
+                summary += json.loads(summary_path.read_text())
         else:
             ds_r, s_r = collect(work, tag, verdicts)
             parts.append(ds_r)
             summary += s_r
+            summary_path.write_text(json.dumps(s_r, indent=1) + "\n")
         times[f"collect_{tag}"] = round(time.perf_counter() - t1, 1)
     ds = PatchDataset.concat(parts)
     t1 = time.perf_counter()
@@ -354,8 +361,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="Folder for the scenes and the patch dataset.")
     ap.add_argument("--out", type=Path, default=default_model_path(), help="Model to write.")
     ap.add_argument("--reuse", action="store_true",
-                    help="Reuse the round datasets already in --work (retrain and re-measure "
-                         "only).")
+                    help="Reuse the round datasets (and their collection summaries) already in "
+                         "--work (retrain and re-measure only).")
     ap.add_argument("--real-data", type=Path, default=None,
                     help="Folder of the shared real recordings [default: $AEMOT_REAL_DATA or "
                          "../shared/data/real].")
