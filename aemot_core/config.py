@@ -224,7 +224,7 @@ class ValidationConfig(_Model):
     candidate_reject: Literal["majority", "all_negative"] = Field("majority", description="Delete a candidate with a full buffer when at most half (REF) or none (PAPER) are positive.")
     patch_decay_per_s: float = Field(50.0, ge=0, description="Intensity-patch forgetting rate alpha.")
     patch_frame: Literal["sensor", "track"] = Field(
-        "sensor",
+        "track",
         description="The intensity patch's frame. 'sensor' (REF, patch version 1): sensor axes, "
         "1 px per patch pixel. 'track' (ours, patch version 2): the track's own frame (major axis "
         "along the columns, the ON side of the polarity offset to the right), scaled by "
