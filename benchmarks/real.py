@@ -17,7 +17,7 @@ of ``benchmarks/real/README.md``) and mode:
     the same with ``--no-classifier``;
 
 plus ``--preset`` / ``--config`` / ``--set`` passed through unchanged (the sweep hook) and
-``--classifier MODEL`` for the classifier mode (a model other than the shipped one). The
+``--model MODEL`` for the classifier mode (a model other than the shipped one). The
 input is the recording's original file in ``../shared/data/real`` (not ``events.npy``); the
 sensor size is passed only where the file does not state it. ``aemot track`` runs in this
 process (numba compiles once), then each tracks.csv is scored with the settings ``aemot eval``
@@ -100,13 +100,13 @@ def original_file(rec: str, gt_meta: dict) -> Path:
 
 def track_args(path: Path, out_csv: Path, summary: Path, mode: str, gt_meta: dict,
                passthrough: list[str], model: Path | None = None) -> list[str]:
-    """The ``aemot track`` arguments of one run (``model``: ``--classifier`` in classifier mode)."""
+    """The ``aemot track`` arguments of one run (``model``: ``--model`` in classifier mode)."""
     from aemot_core.io import open_events
 
     args = ["track", str(path), "-o", str(out_csv), "--summary-json", str(summary),
             "--no-progress", *MODES[mode], *passthrough]
     if model is not None and mode == "classifier":
-        args += ["--classifier", str(model)]
+        args += ["--model", str(model)]
     src = open_events(str(path))
     if getattr(src, "width", None) is None or getattr(src, "height", None) is None:
         args += ["--width", str(gt_meta["width"]), "--height", str(gt_meta["height"])]
@@ -177,7 +177,7 @@ def main() -> None:
                     metavar="SECTION.KEY=VALUE", help="tracker override (repeatable)")
     ap.add_argument("--preset", default=None, help="tracker preset")
     ap.add_argument("--config", default=None, help="tracker configuration file")
-    ap.add_argument("--classifier", type=Path, default=None,
+    ap.add_argument("--model", "--classifier", dest="model", type=Path, default=None,
                     help="ONNX model for the classifier mode (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results",
                     help="where real.md / real.json go (default: %(default)s)")
@@ -220,7 +220,7 @@ def main() -> None:
         for mode in modes:
             csv = work / f"{rec}.{mode}.tracks.csv"
             summ = work / f"{rec}.{mode}.summary.json"
-            args = track_args(path, csv, summ, mode, gt_meta, passthrough, a.classifier)
+            args = track_args(path, csv, summ, mode, gt_meta, passthrough, a.model)
             cpu = run_track(args)
             st = json.loads(summ.read_text(encoding="utf-8"))
             row = {"recording": rec, "mode": mode, **score(rec, csv),

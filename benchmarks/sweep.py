@@ -46,18 +46,22 @@ def main() -> None:
         scene = type(scene)(**{**scene.__dict__, "events": ev[:n], "labels": scene.labels[:n]}) \
             if hasattr(scene, "__dict__") else scene
         ev = ev[:n]
-    classify = None
-    thr = None
-    if args.mode == "classifier":
-        from aemot_core.classifier import PatchClassifier
-        clf = PatchClassifier()
-        classify, thr = clf.predict, clf.threshold
     for ov in args.overrides:
         o = json.loads(ov)
         o.setdefault("validation", {})["mode"] = args.mode
-        if thr is not None:
-            o["validation"].setdefault("threshold", thr)
-        cfg = load_config(overrides=o)
+        classify = None
+        if args.mode == "classifier":
+            from aemot_core.classifier.model import classifier_and_config
+
+            # as `aemot track`: the shipped model of the patch frame, its threshold and
+            # recommended evidence thresholds under the override's own settings
+            clf, cfg = classifier_and_config(None, lambda thr, mv, o=o: load_config(
+                defaults={"validation": mv} if mv else None,
+                overrides={**o, "validation": {**({"threshold": thr} if thr is not None
+                                                   else {}), **o["validation"]}}))
+            classify = clf.predict
+        else:
+            cfg = load_config(overrides=o)
         tr = Tracker(cfg, scene.meta["width"], scene.meta["height"])
         rows = []
         t0 = time.process_time()
