@@ -273,7 +273,8 @@ def test_cli_track_with_classifier_model_is_deterministic(event_file, tmp_path):
     w1 = rng.normal(0, 0.05, (784, 16)).astype(np.float32)
     w2 = rng.normal(0, 0.5, (16, 1)).astype(np.float32)
     model = save_model(build_mlp_onnx([(w1, np.zeros(16)), (w2, np.full(1, 2.0))],
-                                      metadata={"threshold": 0.5}), tmp_path / "m.onnx")
+                                      metadata={"threshold": 0.5, "patch_version": 2}),
+                       tmp_path / "m.onnx")
     args = ("--classifier", str(model), "--verdict-delay-events", "300")
     a = _cli_track(event_file, tmp_path, "a", *args)
     b = _cli_track(event_file, tmp_path, "b", *args, "--chunk-events", "1001")

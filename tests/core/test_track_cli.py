@@ -173,7 +173,7 @@ def test_classifier_flag_is_a_hidden_alias_of_model(scene_file, tmp_path):
     model = save_model(build_mlp_onnx(
         [(rng.normal(0, 0.05, (784, 8)).astype(np.float32), np.zeros(8)),
          (rng.normal(0, 0.5, (8, 1)).astype(np.float32), np.full(1, 2.0))],
-        metadata={"threshold": 0.5}), tmp_path / "m.onnx")
+        metadata={"threshold": 0.5, "patch_version": 2}), tmp_path / "m.onnx")
     _track(scene_file, "-o", tmp_path / "a.csv", "--model", model)
     r = _track(scene_file, "-o", tmp_path / "b.csv", "--classifier", model)
     assert r.output.count("--classifier is deprecated, use --model") == 1
