@@ -209,6 +209,21 @@ def group_split(
     return [np.flatnonzero(part == k) for k in range(len(fractions) + 1)]
 
 
+#: Index map of a patch axis that reverses offsets around the centre (index 14): d -> -d.
+_REV = (28 - np.arange(28)) % 28
+
+
+def _per_code(z: np.ndarray, codes: np.ndarray, transform) -> np.ndarray:
+    """Apply ``transform(patches (k, 28, 28), code) -> (k, 28, 28)`` to the patches of each
+    code; ``z`` float32 ``(n, 784)`` is not modified; returns float32 ``(n, 784)``."""
+    a = z.reshape(-1, 28, 28)
+    out = np.empty_like(a)
+    for code in np.unique(codes):
+        sel = np.flatnonzero(codes == code)
+        out[sel] = transform(a[sel], int(code))
+    return out.reshape(-1, 784)
+
+
 def augment_patches(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
     """Apply one of 16 centre-preserving symmetries to each normalised patch.
 
@@ -231,20 +246,14 @@ def augment_patches(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
     the centre to [14, 13]; the index map ``i -> (28 - i) mod 28`` reverses offsets and keeps
     it, wrapping the single row/column at offset -14 (rarely non-zero) onto itself.
     """
-    a = z.reshape(-1, 28, 28)
-    out = np.empty_like(a)
-    rev = (28 - np.arange(28)) % 28  # offset d -> -d around index 14
-    for code in np.unique(codes):
-        sel = np.flatnonzero(codes == code)
-        b = a[sel]
+    def one(b: np.ndarray, code: int) -> np.ndarray:
         if code & 4:
             b = b.transpose(0, 2, 1)
-        for _ in range(int(code) & 3):  # quarter turn: (r, c) -> (c, -r)
-            b = b.transpose(0, 2, 1)[:, :, rev]
-        if code & 8:
-            b = -b
-        out[sel] = b
-    return out.reshape(-1, 784)
+        for _ in range(code & 3):  # quarter turn: (r, c) -> (c, -r)
+            b = b.transpose(0, 2, 1)[:, :, _REV]
+        return -b if code & 8 else b
+
+    return _per_code(z, codes, one)
 
 
 def augment_track_frame(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
@@ -268,18 +277,12 @@ def augment_track_frame(z: np.ndarray, codes: np.ndarray) -> np.ndarray:
     numpy.ndarray
         float32 ``(n, 784)``.
     """
-    a = z.reshape(-1, 28, 28)
-    out = np.empty_like(a)
-    rev = (28 - np.arange(28)) % 28  # offset d -> -d around index 14
-    for code in np.unique(codes):
-        sel = np.flatnonzero(codes == code)
-        b = a[sel]
+    def one(b: np.ndarray, code: int) -> np.ndarray:
         if code & 1:
-            b = b[:, rev, :]
-        if code & 2:
-            b = -b[:, :, rev]
-        out[sel] = b
-    return out.reshape(-1, 784)
+            b = b[:, _REV, :]
+        return -b[:, :, _REV] if code & 2 else b
+
+    return _per_code(z, codes, one)
 
 
 def perturb_patches(z: np.ndarray, rng: np.random.Generator, share: float) -> np.ndarray:
