@@ -95,7 +95,10 @@ def events():
 def test_kernel_evidence_rule_matches_a_naive_sprt(events, thr, clip, promote, reject):
     cfg = load_config(None, preset="default", overrides={"validation": {
         "mode": "classifier", "promotion": "evidence", "threshold": thr, "evidence_clip": clip,
-        "evidence_promote": promote, "evidence_reject": reject, "max_pixel_share": 1.0}})
+        "evidence_promote": promote, "evidence_reject": reject, "max_pixel_share": 1.0},
+        # a valid track rejected by the test is deleted at once (not kept LOST for
+        # re-acquisition), so every decision of the test is one lifecycle row
+        "management": {"reacquire_rejected": False}})
     tracker = Tracker(cfg, W, H)
     pending: list[tuple[int, int]] = []
     applied: dict[int, list[tuple[float, int]]] = {}   # track -> [(prob, t applied)]
