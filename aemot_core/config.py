@@ -38,6 +38,15 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+#: Offline classifier latency: the verdicts for the patch requests of each window of this many
+#: events are applied at the window's end (``aemot track --verdict-delay-events``,
+#: :func:`aemot_core.runner.run_offline`, the tracker service's sync mode). 250 (was 1000):
+#: 1000 events are 33 ms on a 30 k events/s DAVIS346, far longer than the pipeline's classifier
+#: round trip; 250 raised every real recording and simulated scene measured with the classifier
+#: (README, "Defaults for any scene") at ~20 % of ``aemot track``'s time on the swarm.
+VERDICT_DELAY_EVENTS = 250
+
+
 class DetectorConfig(_Model):
     """Surface of Active Events, Field of Active Flow Directions and the detection criterion."""
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from aemot_core.tracker import Tracker, TrackUpdates
 
 log = logging.getLogger(__name__)
@@ -117,7 +118,7 @@ def step_windows(tracker: Tracker, events: np.ndarray, D: int
 
 
 def run_offline(tracker: Tracker, chunks: Iterable[np.ndarray], classify: Classify | None = None,
-                verdict_delay_events: int = 1000,
+                verdict_delay_events: int = VERDICT_DELAY_EVENTS,
                 on_updates: Callable[[TrackUpdates], None] | None = None,
                 on_chunk: Callable[[int], None] | None = None) -> RunStats:
     """Run ``tracker`` over ``chunks``, answering its patch requests with ``classify``.

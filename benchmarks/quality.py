@@ -17,8 +17,9 @@ original four are 3 s; ``fast_blob`` and ``sparks`` 1 s: they make 5-10 M events
 For every preset: simulate it with the fixed seed of :data:`SEEDS` (seeds 9001-9007 are
 reserved for classifier training, see ``aemot_core/classifier/build_default.py``) into the cache
 (reused when the generator version and the parameters match); run the tracker offline
-(``bees`` configuration, :func:`aemot_core.runner.run_offline`, verdicts answered every 1000
-events) in each validation variant of :data:`VARIANTS` (everything else at the defaults):
+(``bees`` configuration, :func:`aemot_core.runner.run_offline`, verdicts answered every
+``VERDICT_DELAY_EVENTS`` events, as ``aemot track``) in each validation variant of
+:data:`VARIANTS` (everything else at the defaults):
 
 ``rule-ref``
     ``validation.mode=rule``, ``rule_promotion=immediate``: the paper's / reference's
@@ -58,6 +59,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from aemot_core.evaluate import EvalSettings, evaluate, load_tracks
 from aemot_core.outputs import TrackCsvWriter
 from aemot_core.sim import GENERATOR_VERSION, preset_spec, read_scene, simulate, write_scene
@@ -182,7 +184,7 @@ def run_tracker(scene_dir: Path, variant: str, out_csv: Path) -> dict:
                 ts = time.perf_counter()
                 w.write(upd.samples)
                 sink_s += time.perf_counter() - ts
-        run_offline(tracker, chunks, classify=classify, verdict_delay_events=1000,
+        run_offline(tracker, chunks, classify=classify, verdict_delay_events=VERDICT_DELAY_EVENTS,
                     on_updates=on_updates)
     wall = time.perf_counter() - t0
     own = wall - sink_s   # tracker + classifier, without writing tracks.csv
@@ -265,7 +267,7 @@ def write_results(out: Path, rows: list[dict], scenes: dict, presets: list[str],
         f"Tracking quality on simulated scenes ({dur_text}, seeds "
         f"{', '.join(f'{p} {seed_of(p)}' for p in presets)}; {GENERATOR_VERSION}; commit "
         f"{_commit()}). Tracker: `bees` configuration (defaults), `run_offline`, verdicts "
-        f"every 1000 events. Validation variants: `rule-ref` = `validation.mode=rule`, "
+        f"every {VERDICT_DELAY_EVENTS} events. Validation variants: `rule-ref` = `validation.mode=rule`, "
         f"`rule_promotion=immediate` (the paper's without-classifier rule); `rule` = "
         f"`mode=rule`, defaults (`rule_promotion=buffered`); `classifier` = the default model, "
         f"its threshold; `classifier+rule` = `classifier_and_rule=true`. "

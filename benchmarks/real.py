@@ -176,6 +176,8 @@ def main() -> None:
     ap.add_argument("--set", dest="set_", action="append", default=[],
                     metavar="SECTION.KEY=VALUE", help="tracker override (repeatable)")
     ap.add_argument("--preset", default=None, help="tracker preset")
+    ap.add_argument("--verdict-delay-events", type=int, default=None,
+                    help="aemot track's --verdict-delay-events (default: its own)")
     ap.add_argument("--config", default=None, help="tracker configuration file")
     ap.add_argument("--model", "--classifier", dest="model", type=Path, default=None,
                     help="ONNX model for the classifier mode (default: the shipped one)")
@@ -206,6 +208,8 @@ def main() -> None:
     passthrough: list[str] = []
     if a.preset:
         passthrough += ["--preset", a.preset]
+    if a.verdict_delay_events is not None:
+        passthrough += ["--verdict-delay-events", str(a.verdict_delay_events)]
     if a.config:
         passthrough += ["--config", a.config]
     for s in a.set_:

@@ -24,7 +24,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from aemot_core.config import load_config  # noqa: E402
+from aemot_core.config import VERDICT_DELAY_EVENTS, load_config  # noqa: E402
 from aemot_core.evaluate import evaluate  # noqa: E402
 from aemot_core.runner import run_offline  # noqa: E402
 from aemot_core.sim import read_scene  # noqa: E402
@@ -37,6 +37,8 @@ def main() -> None:
     ap.add_argument("overrides", nargs="*", default=["{}"])
     ap.add_argument("--duration-s", type=float, default=None)
     ap.add_argument("--mode", choices=["rule", "classifier"], default="rule")
+    ap.add_argument("--verdict-delay-events", type=int, default=VERDICT_DELAY_EVENTS,
+                    help="verdicts applied at the end of each window of N events (as aemot track)")
     args = ap.parse_intermixed_args()
     scene = read_scene(args.scene)
     ev = scene.events
@@ -66,7 +68,7 @@ def main() -> None:
         rows = []
         t0 = time.process_time()
         run_offline(tr, [ev[i:i + 500_000] for i in range(0, len(ev), 500_000)],
-                    classify=classify, verdict_delay_events=1000,
+                    classify=classify, verdict_delay_events=args.verdict_delay_events,
                     on_updates=lambda u: rows.append(u.samples[u.samples["status"] == 2]))
         cpu = time.process_time() - t0
         tracks = np.concatenate(rows) if rows else np.zeros(0)

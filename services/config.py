@@ -21,6 +21,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic.fields import FieldInfo
 
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from schemas import keys
 
 #: default cap of row groups per Parquet part (~2 MB of footer metadata held for samples)
@@ -57,7 +58,7 @@ class TrackerServiceConfig(BaseModel):
     width: int | None = Field(None, ge=1, le=65535, description="Sensor width if the stream does not say.")
     height: int | None = Field(None, ge=1, le=65535, description="Sensor height if the stream does not say.")
     verdict_mode: Literal["sync", "asap"] = Field("sync", description="sync: apply verdicts exactly where offline `aemot track` does (same tracks; waits at window boundaries); asap: apply them when they arrive (live cameras).")
-    verdict_delay_events: int = Field(1000, ge=0, description="D: verdict window in events (sync mode, as `aemot track --verdict-delay-events`).")
+    verdict_delay_events: int = Field(VERDICT_DELAY_EVENTS, ge=0, description="D: verdict window in events (sync mode, as `aemot track --verdict-delay-events`).")
     verdict_timeout_s: float = Field(10.0, gt=0, description="Longest wait for a window's verdicts (sync mode).")
     verdict_max_lag_events: int | None = Field(None, ge=1, description="asap: apply every verdict at most this many events after its request (waits for stragglers at multiples of it); default: never wait.")
     request_timeout_s: float = Field(2.0, gt=0, description="Per-request timeout before retrying on another worker (a hung worker).")

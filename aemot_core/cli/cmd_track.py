@@ -32,6 +32,7 @@ from aemot_core.cli.options import (
     reader_options,
     verbose_option,
 )
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from aemot_core.errors import AemotError
 from aemot_core.output_files import OUTPUT_SUFFIXES
 
@@ -219,7 +220,7 @@ def _check_output(path: str | None, flag: str, text_only: bool = False) -> None:
               help="ONNX validation model [default: the model shipped with aemot].")
 @click.option("--threshold", type=click.FloatRange(0, 1), default=None,
               help="Verdict threshold [default: the model's own].")
-@click.option("--verdict-delay-events", type=click.IntRange(min=0), default=1000,
+@click.option("--verdict-delay-events", type=click.IntRange(min=0), default=VERDICT_DELAY_EVENTS,
               show_default=True,
               help="Verdicts for requests of each window of N events are applied at its end "
                    "(0 = right after the requesting event).")
