@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from aemot_core.outputs import TrackCsvWriter, read_tracks_csv
 from services.sink.writers import recover
 from tests.services import fakes
@@ -136,7 +137,7 @@ def test_source_kill9_stalls_and_a_restarted_source_resumes_exactly(tmp_path: Pa
         assert t["sources_lost"] == 1 and t["sources_back"] == 1
         assert t["verdicts_late"] == 0 and t["verdicts_failed"] == 0
         # the stream went on in the same tracker state: output as if nothing happened
-        tracks, life = _expected_csv(ev, 1000)
+        tracks, life = _expected_csv(ev, VERDICT_DELAY_EVENTS)
         assert (out / "tracks.csv").read_text() == tracks
         assert (out / "lifecycle.csv").read_text() == life
         assert c.summary("snk")["summary"]["streams"]["test/cam0"]["complete"]

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aemot_core.config import VERDICT_DELAY_EVENTS
 from aemot_core.outputs import LifecycleCsvWriter, TrackCsvWriter
 from tests.services import fakes
 from tests.services.procs import REPO, Cluster
@@ -131,7 +132,7 @@ def test_killing_a_worker_mid_stream_loses_no_verdict(tmp_path: Path) -> None:
         assert t["clf_answered"] == t["clf_requests"], t
         assert t["clf_workers_left"] >= 1
         assert t["verdicts_applied"] == 120_000 // fakes.REQUEST_EVERY
-        tracks, life = _expected_csv(ev, 1000)
+        tracks, life = _expected_csv(ev, VERDICT_DELAY_EVENTS)
         assert (c.dir / "out" / "tracks.csv").read_text() == tracks  # still deterministic
         assert (c.dir / "out" / "lifecycle.csv").read_text() == life
     finally:
