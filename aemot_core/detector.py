@@ -224,6 +224,17 @@ def _kth_smallest(a, n, k):
     return a[k]
 
 
+#: packing of a window pixel in the seed's scratch: y << _PACK_Y | x << _PACK_X | polarity
+_PACK_X = 2
+_PACK_Y = 24
+_PACK_MASK = (1 << (_PACK_Y - _PACK_X)) - 1
+
+
+def seed_scratch(r_max: int) -> np.ndarray:
+    """The ``ages`` scratch of :func:`seed_footprint` for windows up to half-width ``r_max``."""
+    return np.empty(3 * (2 * r_max + 1) ** 2, np.int64)
+
+
 @njit(**KERNEL)
 def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_us, ages, out):
     """Measure what a detection at ``(x, y, t_us)`` found: its footprint on the SAE.
@@ -244,8 +255,8 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
     ----------
     sae_t, sae_init : (H, W) int64, uint8
         The SAE (read only); ``sae_init`` holds ``SAE_ON`` / ``SAE_OFF``.
-    ages : int64 (>= (2 r_max + 1)²,)
-        Scratch (overwritten).
+    ages : int64 (>= 3 (2 r_max + 1)²,)
+        Scratch (overwritten); :func:`seed_scratch` allocates it.
     out : float64 (>= N_SEED,)
         Receives the :class:`Seed` values.
 
@@ -255,6 +266,10 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
         False when fewer than 3 pixels make a footprint (``out`` is then undefined).
     """
     h, w = sae_t.shape
+    # scratch: [0, M) ages for the quickselect (reordered), [M, 2M) the same ages in window
+    # order, [2M, 3M) the pixels (packed: y, x, polarity). The moment passes then visit only
+    # the footprint's pixels, in the window's raster order (the sums are the same, bit for bit)
+    M = ages.shape[0] // 3
     R = half0
     while True:
         st = R // 8 if R >= 16 else 1
@@ -265,9 +280,14 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
         n = 0
         for yy in range(y0, y1 + 1, st):
             for xx in range(x0, x1 + 1, st):
-                if sae_init[yy, xx] != 0:
-                    ages[n] = t_us - sae_t[yy, xx]
-                    n += 1
+                # without a branch (foliage makes it unpredictable): every pixel is written,
+                # only an initialised one is kept (n advances)
+                pol = sae_init[yy, xx]
+                a = t_us - sae_t[yy, xx]
+                ages[n] = a
+                ages[M + n] = a
+                ages[2 * M + n] = (yy << _PACK_Y) | (xx << _PACK_X) | pol
+                n += pol != 0
         if n < 3:
             return False
         k = min(max(n_young // (st * st), 3), n) - 1
@@ -276,6 +296,14 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
             tau = max_age_us
         if tau < 1:
             tau = 1
+        # the footprint: the window's pixels no older than tau (kept in window order)
+        nf = 0
+        for j in range(n):
+            a = ages[M + j]
+            v = ages[2 * M + j]
+            ages[M + nf] = a
+            ages[2 * M + nf] = v
+            nf += a <= tau
         cx = float(x)
         cy = float(y)
         sxx = 1e12
@@ -293,20 +321,20 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
             axx = 0.0
             axy = 0.0
             ayy = 0.0
-            for yy in range(y0, y1 + 1, st):
-                for xx in range(x0, x1 + 1, st):
-                    if sae_init[yy, xx] == 0 or t_us - sae_t[yy, xx] > tau:
-                        continue
-                    ddx = xx - cx
-                    ddy = yy - cy
-                    if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
-                        continue
-                    m += 1.0
-                    ax += xx
-                    ay += yy
-                    axx += xx * xx
-                    axy += xx * yy
-                    ayy += yy * yy
+            for j in range(nf):
+                v = ages[2 * M + j]
+                yy = v >> _PACK_Y
+                xx = (v >> _PACK_X) & _PACK_MASK
+                ddx = xx - cx
+                ddy = yy - cy
+                if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
+                    continue
+                m += 1.0
+                ax += xx
+                ay += yy
+                axx += xx * xx
+                axy += xx * yy
+                ayy += yy * yy
             if m < 3.0:
                 return False
             cx = ax / m
@@ -337,30 +365,30 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
     qxx = 0.0
     qxy = 0.0
     qyy = 0.0
-    for yy in range(y0, y1 + 1, st):
-        for xx in range(x0, x1 + 1, st):
-            if sae_init[yy, xx] == 0 or t_us - sae_t[yy, xx] > tau:
-                continue
-            ddx = xx - cx
-            ddy = yy - cy
-            if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
-                continue
-            if sae_init[yy, xx] == SAE_ON:
-                non += 1.0
-                onx += xx
-                ony += yy
-            else:
-                noff += 1.0
-                ofx += xx
-                ofy += yy
-            tt = -(t_us - sae_t[yy, xx]) * 1e-6
-            s_t += tt
-            s_xt += ddx * tt
-            s_yt += ddy * tt
-            s_tt += tt * tt
-            qxx += ddx * ddx
-            qxy += ddx * ddy
-            qyy += ddy * ddy
+    for j in range(nf):
+        v = ages[2 * M + j]
+        yy = v >> _PACK_Y
+        xx = (v >> _PACK_X) & _PACK_MASK
+        ddx = xx - cx
+        ddy = yy - cy
+        if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
+            continue
+        if (v & 3) == SAE_ON:
+            non += 1.0
+            onx += xx
+            ony += yy
+        else:
+            noff += 1.0
+            ofx += xx
+            ofy += yy
+        tt = -ages[M + j] * 1e-6
+        s_t += tt
+        s_xt += ddx * tt
+        s_yt += ddy * tt
+        s_tt += tt * tt
+        qxx += ddx * ddx
+        qxy += ddx * ddy
+        qyy += ddy * ddy
     out[Seed.CX] = cx
     out[Seed.CY] = cy
     out[Seed.SXX] = sxx

@@ -21,7 +21,7 @@ import numpy as np
 
 from aemot_core import kernel as K
 from aemot_core.config import AemotConfig
-from aemot_core.detector import N_SEED, make_detector_maps
+from aemot_core.detector import N_SEED, make_detector_maps, seed_scratch
 from aemot_core.prefilter import FilterState, filter_events
 from aemot_core.errors import ConfigError, InputError
 from aemot_core.kernel import Count, Stop
@@ -131,8 +131,8 @@ class Tracker:
         cap = config.detector.max_tracks
         self._maps = make_detector_maps(self.width, self.height)
         self._matched = np.empty(2 * config.association.max_matches, np.int64)  # kernel scratch
-        # scratch of the footprint seed: ages of a (2 r + 1)² window, and the Seed vector
-        self._ages = np.empty((2 * config.detector.seed_max_radius_px + 1) ** 2, np.int64)
+        # scratch of the footprint seed (ages and pixels of its largest window), the Seed vector
+        self._ages = seed_scratch(config.detector.seed_max_radius_px)
         self._seed = np.zeros(N_SEED, np.float64)
         self._bank = make_track_bank(cap, config.filter.ring_buffer_len,
                                      config.validation.buffer_size, self.width, self.height,

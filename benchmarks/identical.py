@@ -18,9 +18,14 @@ Scenes (inputs are made once into ``--inputs`` and shared by both checkouts; the
 recorded with the outputs and checked):
 
 * ``swarm``: the rendered simulator scene ``aemot simulate swarm --seed 11 --duration-s 3``
-  (``--quick``: its first 1.5 s);
+  (``--quick``: its first 1.5 s), in the default configuration;
 * ``steady``: :func:`aemot_core.synthetic.steady_swarm` as in ``benchmarks/core_speed.py``
   (80 blobs in view, 1280 x 720, 2 s, 100 k events/s noise, seed 3; ``--quick``: 1 s);
+* ``garden``: the rendered foliage-heavy scene ``aemot simulate garden --seed 11 --duration-s 3``
+  (``--quick``: its first 1.5 s): many short-lived candidates, footprint seeds, evidence,
+  re-acquisition;
+* ``swarm-v1`` / ``garden-v1``: the same scenes with ``--preset v1`` (the version-1 code
+  paths: point seeds, fixed timeouts, the FIFO rule);
 * ``traffic``: the real DAVIS346 recording ``../shared/data/real/traffic-davis346-aedat4``
   (preset ``slow_large``);
 * ``variants``: the first 0.5 s of ``swarm`` under non-default options, so that code paths the
@@ -103,16 +108,21 @@ def make_inputs(inputs: Path, quick: bool) -> dict[str, tuple[Path, list[str]]]:
     """Create (once) the input files; return ``{scene: (file, extra track options)}``."""
     sys.path.insert(0, str(REPO))
     inputs.mkdir(parents=True, exist_ok=True)
+    scenes = {}
+    for preset in ("swarm", "garden"):
+        scene = inputs / f"{preset}-seed11-3s"
+        if not (scene / "events.npy").is_file():
+            print(f"rendering the {preset} scene into {scene} (~1-2 min) ...", flush=True)
+            subprocess.run([sys.executable, "-m", "aemot_core.cli", "simulate", preset, "--seed",
+                            "11", "--duration-s", "3", "-o", str(scene), "--no-progress"],
+                           cwd=REPO, check=True)
+        scenes[preset] = scene / "events.npy"
+        if quick:
+            scenes[preset] = inputs / f"{preset}-1.5s.npy"
+            if not scenes[preset].is_file():
+                _save_slice(scene / "events.npy", scenes[preset], 1_500_000)
     scene = inputs / "swarm-seed11-3s"
-    if not (scene / "events.npy").is_file():
-        print(f"rendering the swarm scene into {scene} (~1-2 min) ...", flush=True)
-        subprocess.run([sys.executable, "-m", "aemot_core.cli", "simulate", "swarm", "--seed", "11",
-                        "--duration-s", "3", "-o", str(scene)], cwd=REPO, check=True)
-    swarm = scene / "events.npy"
-    if quick:
-        swarm = inputs / "swarm-1.5s.npy"
-        if not swarm.is_file():
-            _save_slice(scene / "events.npy", swarm, 1_500_000)
+    swarm = scenes["swarm"]
     head = inputs / "swarm-0.5s.npy"
     if not head.is_file():
         _save_slice(scene / "events.npy", head, 500_000)
@@ -125,7 +135,9 @@ def make_inputs(inputs: Path, quick: bool) -> dict[str, tuple[Path, list[str]]]:
                                 rate_hz=10_000.0, seed=3)
         np.save(steady, ev)
     size = ["--width", "1280", "--height", "720"]
-    cases = {"swarm": (swarm, size), "steady": (steady, size)}
+    cases = {"swarm": (swarm, size), "steady": (steady, size), "garden": (scenes["garden"], size),
+             "swarm-v1": (swarm, size + ["--preset", "v1"]),
+             "garden-v1": (scenes["garden"], size + ["--preset", "v1"])}
     if REAL.is_file():
         cases["traffic"] = (REAL.resolve(), ["--preset", "slow_large"])
     else:

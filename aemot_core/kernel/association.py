@@ -3,7 +3,11 @@
 Every live track sits in one list of the grid vector: a fine cell (``grid_cell_px``) when its
 bounding radius (gate + polarity offset) fits in one, else a coarse cell (``COARSE`` fine
 cells), else the overflow list. An event therefore only visits the 3 x 3 fine cells, the
-3 x 3 coarse cells around it and the overflow list, and the grid never changes results. The
+3 x 3 coarse cells around it and the overflow list. Every track whose gate can hold the
+event is visited, ties go to the lower track id and a full match list keeps the lowest ids,
+so the grid geometry never changes results (except where an option reads the visited set
+itself: ``nearest_clock_refresh = local``, and ``gate = euclidean``, whose radius
+forgetting runs on the visited valid tracks within the pre-gate). The
 walk reads only the association mirror ``ta`` (one cache line per track), which
 :func:`_refresh_gate` keeps in step with the track state.
 
@@ -291,6 +295,27 @@ def _nearer(ti, i, d2, best, best_d2):
 
 
 @njit(inline='always', **KERNEL)
+def _add_match(ti, matched, base, n, mm, i):
+    """Add slot ``i`` to the ``n`` matches at ``matched[base:base + n]``; the new count.
+
+    At most ``mm`` are kept: once full, ``i`` replaces the match of the highest track id when
+    its own id is lower. So the matches are the ``mm`` lowest ids among the hits whatever the
+    order the grid visits them in, and the grid geometry cannot change which tracks an event
+    updates. Reads ``ti[:, TI.TID]``; modifies ``matched[base:base + mm]``.
+    """
+    if n < mm:
+        matched[base + n] = i
+        return n + 1
+    worst = base
+    for a in range(base + 1, base + mm):
+        if ti[matched[a], TI.TID] > ti[matched[worst], TI.TID]:
+            worst = a
+    if ti[i, TI.TID] < ti[matched[worst], TI.TID]:
+        matched[worst] = i
+    return n
+
+
+@njit(inline='always', **KERNEL)
 def _walk_params(pi, pf):
     """The parameters of :func:`_walk_grid`, read once per driver call (not once per event).
 
@@ -319,7 +344,7 @@ def _walk_grid(ti, tf, ta, grid, sc, pf, wp, xi, yi, sig, t, matched):
     only when non-empty). A valid track matches when the event is inside its gate (the
     quadratic form in ``ta``, or with ``gate = euclidean`` the dynamic radius); candidates are
     gated only while no valid track matched (young ones by their own radius). At most
-    ``max_matches`` of each.
+    ``max_matches`` of each: those of the lowest track ids (:func:`_add_match`).
 
     ``wp`` is :func:`_walk_params`. Reads ``ta``, ``ti[:, TI.TID]`` (ties), ``ti[:, TI.TLAST]``
     and ``tf`` (Euclidean gate only).
@@ -397,9 +422,8 @@ def _walk_grid(ti, tf, ta, grid, sc, pf, wp, xi, yi, sig, t, matched):
                         m = ta[i, TA.GA] * rx * rx + 2.0 * ta[i, TA.GB] * rx * ry + \
                             ta[i, TA.GC] * ry * ry
                         hit = m < gate_thr
-                    if hit and nv < mm:
-                        matched[nv] = i
-                        nv += 1
+                    if hit:
+                        nv = _add_match(ti, matched, 0, nv, mm, i)
                 elif nv == 0:
                     if kind == GateKind.CANDIDATE:
                         m = ta[i, TA.GA] * rx * rx + 2.0 * ta[i, TA.GB] * rx * ry + \
@@ -407,9 +431,8 @@ def _walk_grid(ti, tf, ta, grid, sc, pf, wp, xi, yi, sig, t, matched):
                         hit = m < cand_thr
                     else:
                         hit = d2 < ta[i, TA.GA]
-                    if hit and nc < mm:
-                        matched[mm + nc] = i
-                        nc += 1
+                    if hit:
+                        nc = _add_match(ti, matched, mm, nc, mm, i)
             i = link >> 2
     return nv, nc, best_v, best_vd, best_c, best_cd
 

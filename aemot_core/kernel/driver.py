@@ -67,7 +67,7 @@ def run_events(ev_x, ev_y, ev_p, ev_t, start, stop, stop_on_request, ti, tf, ta,
         why the call returned (:class:`~aemot_core.kernel.codes.Stop`).
     matched : int64 (>= 2 max_matches,)
         Scratch: valid matches in ``[0, mm)``, candidate matches in ``[mm, 2 mm)``.
-    ages, seed : int64 (>= (2 seed_max_radius_px + 1)²,), float64 (>= N_SEED,)
+    ages, seed : int64 (:func:`aemot_core.detector.seed_scratch`), float64 (>= N_SEED,)
         Scratch of the footprint seed (:func:`aemot_core.detector.seed_footprint`).
 
     Returns

@@ -184,3 +184,62 @@ def canonical_shape(l1, l2, th):
     if l1 < l2:
         l1, l2, th = l2, l1, th + math.pi / 2
     return l1, l2, th % math.pi
+
+
+def seed_footprint(sae_t_us, sae_init, x, y, t_us, half0, r_max, n_young, max_age_us):
+    """The footprint seed as its docstring states it, with numpy; None when no footprint.
+
+    Returns ``(cx, cy, sxx, sxy, syy, dx, dy, vx, vy, v_ok, n, tau_s)``. Sums run over the
+    window in raster order (as the kernel's), so results agree to rounding.
+    """
+    h, w = sae_t_us.shape
+    R = half0
+    while True:
+        st = R // 8 if R >= 16 else 1
+        ys = np.arange(max(0, y - R), min(h - 1, y + R) + 1, st)
+        xs = np.arange(max(0, x - R), min(w - 1, x + R) + 1, st)
+        yy, xx = (a.ravel() for a in np.meshgrid(ys, xs, indexing="ij"))
+        init = sae_init[yy, xx] != 0
+        ages = (t_us - sae_t_us[yy, xx])[init]
+        if ages.size < 3:
+            return None
+        k = min(max(n_young // (st * st), 3), ages.size) - 1
+        tau = min(max(int(np.sort(ages)[k]), 1), max_age_us)
+        fp = init & (t_us - sae_t_us[yy, xx] <= tau)
+        px, py = xx[fp].astype(float), yy[fp].astype(float)
+        c = np.array([float(x), float(y)])
+        S = np.diag([1e12, 1e12])
+        for _ in range(3):
+            d = np.stack([px - c[0], py - c[1]], 1)
+            keep = np.einsum("ni,ij,nj->n", d, np.linalg.inv(S), d) <= 9.0
+            if keep.sum() < 3:
+                return None
+            q = np.stack([px[keep], py[keep]], 1)
+            c = q.mean(0)
+            S = (q - c).T @ (q - c) / len(q) + np.eye(2) * st * st / 12.0
+        smaj = np.linalg.eigvalsh(S).max()
+        if 2.5 * math.sqrt(smaj) > 0.8 * R and R < r_max:
+            R = min(2 * R, r_max)
+            continue
+        break
+    d = np.stack([px - c[0], py - c[1]], 1)
+    keep = np.einsum("ni,ij,nj->n", d, np.linalg.inv(S), d) <= 9.0
+    on = keep & (sae_init[yy, xx][fp] == 1)
+    off = keep & (sae_init[yy, xx][fp] == 2)
+    dx = dy = 0.0
+    if on.sum() >= 3 and off.sum() >= 3:
+        dx = 0.5 * (px[on].mean() - px[off].mean())
+        dy = 0.5 * (py[on].mean() - py[off].mean())
+    tt = -(t_us - sae_t_us[yy, xx][fp][keep]) * 1e-6
+    dk = d[keep]
+    Q = dk.T @ dk
+    vx = vy = v_ok = 0.0
+    if np.linalg.det(Q) > 1e-9:
+        g = np.linalg.solve(Q, dk.T @ tt)
+        m = len(tt)
+        var_t = (tt * tt).mean() - tt.mean() ** 2
+        explained = float(g @ (dk.T @ tt)) / m
+        if g @ g > 0 and var_t > 0 and explained > 0.5 * var_t:
+            vx, vy, v_ok = g[0] / (g @ g), g[1] / (g @ g), 1.0
+    return (c[0], c[1], S[0, 0], S[0, 1], S[1, 1], dx, dy, vx, vy, v_ok, float(keep.sum()),
+            tau * 1e-6)

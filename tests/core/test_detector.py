@@ -288,3 +288,53 @@ def test_detector_event_anisotropy_guard():
     detector_event(maps.sae_t, maps.sae_init, maps.flow, maps.flow_set, cx, cy, 1000, HALF, ALPHA,
                    3, 3, 0.97, 0.0)
     assert maps.flow_set[cy, cx] == 1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kth_smallest_matches_sort(seed):
+    """The footprint seed's quickselect picks the k-th smallest, ties included."""
+    from aemot_core.detector import _kth_smallest
+
+    rng = np.random.default_rng(seed)
+    for n in (3, 5, 40, 441):
+        a = rng.integers(0, 20 if seed % 2 else 10_000, n).astype(np.int64)
+        for k in sorted({0, 1, n // 3, min(n - 1, 63)}):
+            want = np.sort(a)[k]
+            assert _kth_smallest(a.copy(), n, k) == want
+
+
+def _blob_sae(rng, cx, cy, sd, n_ev, t_end, noise):
+    """An SAE with a Gaussian blob of ON (right half) / OFF events and uniform noise pixels."""
+    sae_t = np.zeros((120, 160), np.int64)
+    sae_init = np.zeros((120, 160), np.uint8)
+    for _ in range(noise):
+        xx, yy = rng.integers(0, 160), rng.integers(0, 120)
+        sae_t[yy, xx] = rng.integers(0, t_end)
+        sae_init[yy, xx] = rng.integers(1, 3)
+    ts = np.sort(rng.integers(t_end - 20_000, t_end, n_ev))
+    for t in ts:
+        xx = int(round(cx + sd[0] * rng.standard_normal()))
+        yy = int(round(cy + sd[1] * rng.standard_normal()))
+        if 0 <= xx < 160 and 0 <= yy < 120:
+            sae_t[yy, xx] = t
+            sae_init[yy, xx] = 1 if xx >= cx else 2
+    return sae_t, sae_init
+
+
+@pytest.mark.parametrize("seed,sd", [(0, (2.0, 2.0)), (1, (6.0, 3.0)), (2, (12.0, 9.0)),
+                                     (3, (1.0, 1.0)), (4, (20.0, 14.0))])
+def test_seed_footprint_matches_naive(seed, sd):
+    """The footprint seed (passes over the compacted footprint) equals the plain numpy one
+    on blobs from 1 to 20 px with noise, small (one window) to large (grown to r_max)."""
+    from aemot_core.detector import N_SEED, seed_footprint, seed_scratch
+
+    rng = np.random.default_rng(seed)
+    sae_t, sae_init = _blob_sae(rng, 80.0, 60.0, sd, 600, 1_000_000, 400)
+    out = np.zeros(N_SEED)
+    for x, y in ((80, 60), (82, 57), (75, 66)):
+        ok = seed_footprint(sae_t, sae_init, x, y, 1_000_000, 5, 32, 30, 500_000,
+                            seed_scratch(32), out)
+        want = naive.seed_footprint(sae_t, sae_init, x, y, 1_000_000, 5, 32, 30, 500_000)
+        assert ok == (want is not None)
+        if ok:
+            np.testing.assert_allclose(out, want, rtol=1e-9, atol=1e-9)
