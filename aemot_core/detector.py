@@ -116,7 +116,14 @@ def sae_flow_direction(sae_t, sae_init, x, y, t_us, half, alpha_s, min_contrib):
     h, w = sae_t.shape
     if x < half or y < half or x > w - 1 - half or y > h - 1 - half:
         return False, 0.0, 0.0, 0.0
+    # count first (bytes, no branch): a sparse window (most noise events) fails without
+    # computing a weight
     n_init = 0
+    for dy in range(-half, half + 1):
+        for dx in range(-half, half + 1):
+            n_init += sae_init[y + dy, x + dx] != 0
+    if n_init < min_contrib:
+        return False, 0.0, 0.0, 0.0
     mxx = 0.0
     mxy = 0.0
     myy = 0.0
@@ -124,7 +131,6 @@ def sae_flow_direction(sae_t, sae_init, x, y, t_us, half, alpha_s, min_contrib):
         for dx in range(-half, half + 1):
             if sae_init[y + dy, x + dx] == 0:
                 continue
-            n_init += 1
             if dx == 0 and dy == 0:
                 continue
             age = (t_us - sae_t[y + dy, x + dx]) * 1e-6
@@ -132,8 +138,6 @@ def sae_flow_direction(sae_t, sae_init, x, y, t_us, half, alpha_s, min_contrib):
             mxx += wgt * dx * dx
             mxy += wgt * dx * dy
             myy += wgt * dy * dy
-    if n_init < min_contrib:
-        return False, 0.0, 0.0, 0.0
     vx, vy, aniso = principal_direction(mxx, mxy, myy)
     return True, vx, vy, aniso
 
@@ -145,7 +149,15 @@ def detection_score(sae_t, flow, flow_set, x, y, t_us, half, alpha_s, min_active
     Returns ``(ok, score)``; ``ok`` is False with fewer than ``min_active`` neighbours holding a
     direction (centre excluded). Weights use the SAE time of each neighbour.
     """
+    # count first (bytes, no branch), so that a window with too few directions fails without
+    # computing a weight
     n_dir = 0
+    for dy in range(-half, half + 1):
+        for dx in range(-half, half + 1):
+            n_dir += flow_set[y + dy, x + dx] != 0
+    n_dir -= flow_set[y, x] != 0   # the centre does not count
+    if n_dir < min_active:
+        return False, 0.0
     mxx = 0.0
     mxy = 0.0
     myy = 0.0
@@ -155,7 +167,6 @@ def detection_score(sae_t, flow, flow_set, x, y, t_us, half, alpha_s, min_active
                 continue
             if flow_set[y + dy, x + dx] == 0:
                 continue
-            n_dir += 1
             age = (t_us - sae_t[y + dy, x + dx]) * 1e-6
             wgt = math.exp(-2.0 * alpha_s * age)
             fx = flow[y + dy, x + dx, 0]
@@ -163,8 +174,6 @@ def detection_score(sae_t, flow, flow_set, x, y, t_us, half, alpha_s, min_active
             mxx += wgt * fx * fx
             mxy += wgt * fx * fy
             myy += wgt * fy * fy
-    if n_dir < min_active:
-        return False, 0.0
     bx, by, _ = principal_direction(mxx, mxy, myy)
     return True, abs(vx * bx + vy * by)
 
