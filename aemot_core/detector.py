@@ -24,7 +24,10 @@ from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from aemot_core import _jitcache
 from aemot_core._jitcache import KERNEL
@@ -81,6 +84,49 @@ def make_detector_maps(width: int, height: int) -> DetectorMaps:
                        -(1 << 62), dtype=np.int64),
         act_t=np.zeros((height, width), dtype=np.int64),
     )
+
+
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """Ask the CPU to fetch the cache line of ``arr[idx]`` (``idx`` a tuple of ints, in bounds).
+
+    A hint only (``llvm.prefetch``, read, keep in all cache levels): nothing is read or
+    written, so results cannot change. The SAE windows of a detection are rows far apart in
+    memory; requesting all rows first lets their cache misses overlap.
+    """
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        aty = signature.args[0]
+        ary = context.make_array(aty)(context, builder, args[0])
+        inds = cgutils.unpack_tuple(builder, args[1], len(signature.args[1]))
+        ptr = cgutils.get_item_pointer2(
+            context, builder, data=ary.data, shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides), layout=aty.layout, inds=inds,
+            wraparound=False, boundscheck=False)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3),
+                          ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(inline='always', **KERNEL)
+def _prefetch_window(maps_t, maps_init, maps_flow, maps_set, x, y, half):
+    """Prefetch the rows of the detector window around ``(x, y)`` (inside the image) in all
+    four maps (first and last pixel of each row). Modifies nothing."""
+    for yy in range(y - half, y + half + 1):
+        _prefetch(maps_t, (yy, x - half))
+        _prefetch(maps_t, (yy, x + half))
+        _prefetch(maps_init, (yy, x - half))
+        _prefetch(maps_set, (yy, x - half))
+        _prefetch(maps_flow, (yy, x - half, 0))
+        _prefetch(maps_flow, (yy, x + half, 1))
 
 
 @njit(**KERNEL)
@@ -186,6 +232,9 @@ def detector_event(maps_t, maps_init, maps_flow, maps_set, x, y, t_us, half, alp
     Writes the event's flow direction into the field when one is estimated. Returns
     ``(fired, vx, vy)``.
     """
+    h, w = maps_t.shape
+    if x >= half and y >= half and x <= w - 1 - half and y <= h - 1 - half:
+        _prefetch_window(maps_t, maps_init, maps_flow, maps_set, x, y, half)
     ok, vx, vy, aniso = sae_flow_direction(maps_t, maps_init, x, y, t_us, half, alpha_s,
                                            min_contrib)
     if not ok:
