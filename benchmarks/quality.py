@@ -146,9 +146,11 @@ def scene_for(preset: str, duration_s: float | None, cache: Path) -> Path:
     return d
 
 
-def run_tracker(scene_dir: Path, variant: str, out_csv: Path) -> dict:
-    """Track a scene in validation variant ``variant``; write tracks.csv; return run facts."""
-    from aemot_core.config import load_config
+def run_tracker(scene_dir: Path, variant: str, out_csv: Path, sets: tuple[str, ...] = ()
+                ) -> dict:
+    """Track a scene in validation variant ``variant`` (after the ``--set`` pairs ``sets``);
+    write tracks.csv; return run facts."""
+    from aemot_core.config import build_config, deep_merge, load_config, parse_set
     from aemot_core.runner import run_offline
     from aemot_core.tracker import Tracker
 
@@ -164,14 +166,14 @@ def run_tracker(scene_dir: Path, variant: str, out_csv: Path) -> dict:
         # recommended evidence thresholds
         clf, cfg = classifier_and_config(MODEL, lambda thr, mv: load_config(
             None, preset="bees", defaults={"validation": mv} if mv else None,
-            overrides={"validation": {**overrides["validation"],
-                                      **({"threshold": thr} if thr is not None else {})}}))
+            overrides=deep_merge(parse_set(sets), {"validation": {
+                **overrides["validation"], **({"threshold": thr} if thr is not None else {})}})))
         classify = clf.predict
         overrides["validation"] = {**(clf.validation_defaults()), **overrides["validation"],
                                    "threshold": float(clf.threshold)}
         model = str(MODEL) if MODEL is not None else clf.path.name
     else:
-        cfg = load_config(None, preset="bees", overrides=overrides)
+        cfg = build_config(None, "bees", sets, overrides)
     tracker = Tracker(cfg, scene.width, scene.height)
     ev = scene.events
     chunks = (np.asarray(ev[i:i + CHUNK_EVENTS]) for i in range(0, ev.shape[0], CHUNK_EVENTS))
@@ -295,6 +297,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="ONNX model of the classifier variants (default: the shipped one).")
     ap.add_argument("--cache", type=Path, default=REPO / "build" / "quality")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="Tracker override before the variant's (repeatable), e.g. --set "
+                    "detector.tile_min_gap_ms=0.")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     global MODEL
@@ -323,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
             csv = a.cache / "tracks" / f"{d.name}_{variant}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
             log.info("tracking %s (%s)", d.name, variant)
-            run = run_tracker(d, variant, csv)
+            run = run_tracker(d, variant, csv, tuple(a.sets))
             res = evaluate(read_scene(d, mmap=True), load_tracks(csv), EvalSettings())
             log.info("%s %s: precision %s recall %s (%.1f s tracking)", preset, variant,
                      res["paper"]["precision"]["mean"], res["paper"]["recall"]["mean"],
