@@ -288,6 +288,27 @@ _PACK_Y = 24
 _PACK_MASK = (1 << (_PACK_Y - _PACK_X)) - 1
 
 
+@njit(inline='always', **KERNEL)
+def _inverse2(sxx, sxy, syy):
+    """``(ixx, ixy, iyy)``: the inverse of the symmetric 2 x 2 matrix [[sxx, sxy], [sxy, syy]]."""
+    det = sxx * syy - sxy * sxy
+    return syy / det, -sxy / det, sxx / det
+
+
+@njit(inline='always', **KERNEL)
+def _footprint_pixel(ages, M, j, cx, cy, ixx, ixy, iyy):
+    """Footprint pixel ``j`` of the seed's scratch: ``(inside, packed, x, y, x - cx, y - cy)``,
+    ``inside`` when it lies within 3 sigma of the estimate (centre ``cx, cy``, inverse
+    covariance ``ixx, ixy, iyy``). Reads ``ages``; modifies nothing."""
+    v = ages[2 * M + j]
+    yy = v >> _PACK_Y
+    xx = (v >> _PACK_X) & _PACK_MASK
+    ddx = xx - cx
+    ddy = yy - cy
+    inside = not (ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0)
+    return inside, v, xx, yy, ddx, ddy
+
+
 def seed_scratch(r_max: int) -> np.ndarray:
     """The ``ages`` scratch of :func:`seed_footprint` for windows up to half-width ``r_max``."""
     return np.empty(3 * (2 * r_max + 1) ** 2, np.int64)
@@ -369,10 +390,7 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
         syy = 1e12
         m = 0.0
         for _ in range(3):
-            det = sxx * syy - sxy * sxy
-            ixx = syy / det
-            ixy = -sxy / det
-            iyy = sxx / det
+            ixx, ixy, iyy = _inverse2(sxx, sxy, syy)
             m = 0.0
             ax = 0.0
             ay = 0.0
@@ -380,12 +398,8 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
             axy = 0.0
             ayy = 0.0
             for j in range(nf):
-                v = ages[2 * M + j]
-                yy = v >> _PACK_Y
-                xx = (v >> _PACK_X) & _PACK_MASK
-                ddx = xx - cx
-                ddy = yy - cy
-                if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
+                inside, v, xx, yy, ddx, ddy = _footprint_pixel(ages, M, j, cx, cy, ixx, ixy, iyy)
+                if not inside:
                     continue
                 m += 1.0
                 ax += xx
@@ -406,10 +420,7 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
             R = min(2 * R, r_max)
             continue
         break
-    det = sxx * syy - sxy * sxy
-    ixx = syy / det
-    ixy = -sxy / det
-    iyy = sxx / det
+    ixx, ixy, iyy = _inverse2(sxx, sxy, syy)
     non = 0.0
     noff = 0.0
     onx = 0.0
@@ -424,12 +435,8 @@ def seed_footprint(sae_t, sae_init, x, y, t_us, half0, r_max, n_young, max_age_u
     qxy = 0.0
     qyy = 0.0
     for j in range(nf):
-        v = ages[2 * M + j]
-        yy = v >> _PACK_Y
-        xx = (v >> _PACK_X) & _PACK_MASK
-        ddx = xx - cx
-        ddy = yy - cy
-        if ixx * ddx * ddx + 2.0 * ixy * ddx * ddy + iyy * ddy * ddy > 9.0:
+        inside, v, xx, yy, ddx, ddy = _footprint_pixel(ages, M, j, cx, cy, ixx, ixy, iyy)
+        if not inside:
             continue
         if (v & 3) == SAE_ON:
             non += 1.0
