@@ -32,7 +32,8 @@ _FIELDS = ("input", "out_dir", "workers", "speed", "no_classifier", "verdict_mod
            "input_format", "topic", "columns", "time_unit", "camera", "site", "model",
            "constant", "classifier_plugin", "tracker_impl", "threshold", "set_overrides",
            "sample_us", "publish_period_ms", "timeout_s", "append", "allow_loss",
-           "time_jump", "max_time_jump_s", "sink_restarts")
+           "time_jump", "max_time_jump_s", "sink_restarts", "hub_port", "viewer",
+           "viewer_host", "viewer_port")
 
 
 @click.command(name="up", context_settings={"help_option_names": ["-h", "--help"]})
@@ -67,6 +68,10 @@ _FIELDS = ("input", "out_dir", "workers", "speed", "no_classifier", "verdict_mod
 @field_option(U, "time_jump")
 @field_option(U, "max_time_jump_s")
 @field_option(U, "sink_restarts")
+@field_option(U, "hub_port")
+@field_option(U, "viewer")
+@field_option(U, "viewer_host")
+@field_option(U, "viewer_port")
 @click.option("-v", "--verbose", count=True, help="More log output (-v debug).")
 @click.pass_context
 def command(ctx: click.Context, tracker_config: Path | None, zenoh_config: Path | None,

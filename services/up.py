@@ -81,7 +81,7 @@ class Pipeline:
         self.cfg = cfg
         self.children: dict[str, _Child] = {}
         self.port_fn = free_port
-        self.port = free_port()
+        self.port = cfg.hub_port or free_port()
         self.hub = f"tcp/127.0.0.1:{self.port}"
         self.logs = cfg.out_dir / "logs"
         self.stop = threading.Event()
@@ -191,10 +191,29 @@ class Pipeline:
                 srcargs += [flag, value]
         if cfg.time_unit != "auto":
             srcargs += ["--time-unit", cfg.time_unit]
+        if cfg.viewer:
+            self._spawn("viewer", "viewer", [
+                "--camera", cfg.camera, "--host", cfg.viewer_host, "--port", str(cfg.viewer_port),
+                "--port-fallback", "--events", "--url-file", str(self.logs / "viewer.url")])
         self._spawn("source", "source", srcargs)
+        if cfg.viewer:
+            self._announce_viewer()
         log.info("pipeline up on %s: tracker, sink, %d worker(s), source <- %s (speed %s, "
                  "verdicts %s)", self.hub, 0 if cfg.no_classifier else cfg.workers, cfg.input,
                  cfg.speed, "rule" if cfg.no_classifier else cfg.verdict_mode)
+
+    def _announce_viewer(self, timeout_s: float = 20.0) -> None:
+        """Log the viewer's URL once it serves (or that it did not start)."""
+        url_file = self.logs / "viewer.url"
+        deadline = time.monotonic() + timeout_s
+        ch = self.children["viewer"]
+        while time.monotonic() < deadline and ch.proc.poll() is None:
+            if url_file.exists() and url_file.read_text().strip():
+                log.info("viewer: %s", url_file.read_text().strip())
+                return
+            time.sleep(0.05)
+        log.warning("the viewer did not start within %.0f s (see %s); the run goes on "
+                    "without it", timeout_s, self.logs / "viewer.log")
 
     def _start_hub(self, targs: list[str], timeout_s: float = 60.0) -> None:
         """Start the tracker on the hub port; on a lost port race retry on another port."""
@@ -209,6 +228,10 @@ class Pipeline:
                 if "zenoh session open" in text:
                     return
                 if ch.proc.poll() is not None:
+                    if "Address already in use" in text and self.cfg.hub_port:
+                        log.error("hub port %d (--hub-port) is in use by another process: "
+                                  "choose another port, or 0 for a free one", self.port)
+                        return
                     if "Address already in use" in text and attempt < HUB_ATTEMPTS:
                         break
                     return  # any other failure: the supervisor reports it
@@ -280,7 +303,7 @@ class Pipeline:
         """Stop everything still running: source first, then the rest; kill stragglers."""
         self.stopping = True
         names = list(self.children)
-        workers = [n for n in names if n.startswith("worker")]
+        workers = [n for n in names if n.startswith("worker") or n == "viewer"]
         if graceful:
             self._signal(["source"], signal.SIGINT)
             self._wait(["source"], self.cfg.stop_timeout_s / 3)
@@ -349,6 +372,11 @@ class Pipeline:
                 # a worker killed from outside: the tracker retried its requests elsewhere
                 log.warning("%s was killed by signal %d during the run", ch.name, -ch.code)
                 continue
+            if ch.role == "viewer":
+                # the viewer only watches: its failure is reported, the run's result stands
+                log.warning("the viewer exited with code %d (see %s)", ch.code,
+                            self.logs / "viewer.log")
+                continue
             if code == 0:
                 code = ch.code if ch.code > 0 else 1
         if timed_out:
@@ -377,6 +405,7 @@ class Pipeline:
         snk = (services.get("sink") or {}).get("summary") or {}
         headline = {
             "exit_code": code, "elapsed_s": round(elapsed, 3), "input": str(self.cfg.input),
+            "hub": self.hub,
             "events_sent": src.get("events"), "events_tracked": trk.get("events"),
             "events_missing": trk.get("events_missing"),
             "replay_events_per_s": src.get("events_per_s"),
