@@ -200,18 +200,28 @@ def _gate(ti, tf, pi, pf, i, c, s):
 
 
 @njit(inline='always', **KERNEL)
+def _background_density(sc, pi):
+    """Background events per second per pixel: the unassociated rate over the sensor area.
+
+    Reads ``sc[SC.BG_RATE_MHZ]`` (kept by
+    :func:`~aemot_core.kernel.management._count_background`); modifies nothing. Here, below
+    management, because the gate (:func:`_gate_shrink`) and the promotion tests both use it.
+    """
+    return sc[SC.BG_RATE_MHZ] * 1e-3 / (pi[PI.WIDTH] * pi[PI.HEIGHT])
+
+
+@njit(inline='always', **KERNEL)
 def _gate_shrink(tf, sc, pi, pf, i, g):
     """How much to tighten slot ``i``'s gate ``g`` where the background outweighs the track.
 
     The track's expected event density at Mahalanobis distance d² is its rate (1 / mean
-    interval) x exp(-d²/2) / (2 pi λ1 λ2); the background's is the unassociated rate per pixel
-    (``SC.BG_RATE_MHZ``). Beyond d² = 2 ln(peak / background) an event is more likely noise, so
+    interval) x exp(-d²/2) / (2 pi λ1 λ2); the background's is :func:`_background_density`. Beyond d² = 2 ln(peak / background) an event is more likely noise, so
     the gate becomes that (between ``gate_min_threshold`` and ``g``). Returns the factor
     ``g / gate`` (>= 1) for the quadratic form; 1 while the rate or the background is unknown.
     Reads ``tf[i]`` and ``sc``; modifies nothing.
     """
     dtm = tf[i, TF.DTMEAN]
-    bg = sc[SC.BG_RATE_MHZ] * 1e-3 / (pi[PI.WIDTH] * pi[PI.HEIGHT])
+    bg = _background_density(sc, pi)
     if dtm <= 0.0 or bg <= 0.0:
         return 1.0
     peak = 1.0 / (dtm * 2.0 * math.pi * tf[i, IX_L1] * tf[i, IX_L2])

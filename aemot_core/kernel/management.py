@@ -27,7 +27,11 @@ _jitcache.check()
 
 from aemot_core.detector import SAE_OFF, SAE_ON, TILE_PX, Seed, detector_event, seed_footprint  # noqa: E402
 from aemot_core.ekf import IX_DX, IX_DY, IX_L1, IX_L2, IX_TH, IX_VX, IX_VY, IX_X, IX_Y, OP  # noqa: E402
-from aemot_core.kernel.association import _grid_remove, _refresh_gate  # noqa: E402
+from aemot_core.kernel.association import (  # noqa: E402
+    _background_density,
+    _grid_remove,
+    _refresh_gate,
+)
 from aemot_core.kernel.codes import Count  # noqa: E402
 from aemot_core.kernel.patches import _patch_add, _request  # noqa: E402
 from aemot_core.outputs import LifecycleKind, Reason, TrackStatus  # noqa: E402
@@ -196,15 +200,6 @@ def _seed(ti, tf, ta, grid, sc, pi, pf, i, sd):
     tf[i, TF.YOUNG_R] = r
     _refresh_gate(ti, tf, ta, grid, sc, pi, pf, i)
     _note_deadline(ti, tf, sc, pi, pf, i)
-
-
-@njit(inline='always', **KERNEL)
-def _background_density(sc, pi):
-    """Background events per second per pixel: the unassociated rate over the sensor area.
-
-    Reads ``sc[SC.BG_RATE_MHZ]`` (kept by :func:`_count_background`); modifies nothing.
-    """
-    return sc[SC.BG_RATE_MHZ] * 1e-3 / (pi[PI.WIDTH] * pi[PI.HEIGHT])
 
 
 #: block length (µs) and EMA weight of the background-rate estimate
