@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -186,37 +185,28 @@ class ViewerProcess:
     """The viewer service as a child process joined to the pipeline's hub."""
 
     def __init__(self, hub: str, logs: Path, host: str, port: int, verbose: int) -> None:
+        from services.up import child_env, viewer_args
+
         logs.mkdir(parents=True, exist_ok=True)
         self.url_file = logs / "viewer.url"
         self.url_file.unlink(missing_ok=True)
         self.log_path = logs / "viewer.log"
         self.summary = logs / "viewer.json"
-        cmd = [sys.executable, "-m", "services.cmd_viewer", "--camera", DEMO_CAMERA,
+        cmd = [sys.executable, "-m", "services.cmd_viewer",
+               *viewer_args(DEMO_CAMERA, host, port, self.url_file),
                "--site", DEMO_SITE, "--id", "viewer", "--connect", hub, "--listen",
-               "tcp/127.0.0.1:0", "--host", host, "--port", str(port), "--port-fallback",
-               "--events", "--url-file", str(self.url_file), "--summary-json",
-               str(self.summary)]
+               "tcp/127.0.0.1:0", "--summary-json", str(self.summary)]
         if verbose:
             cmd.append("-v")
-        env = {k: v for k, v in os.environ.items()
-               if k not in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE",
-                            "AEMOT_ID", "ZENOH_CONFIG")}
         self._fh = open(self.log_path, "wb")  # noqa: SIM115 - the child's log, closed in stop()
-        self.proc = subprocess.Popen(cmd, stdout=self._fh, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(cmd, stdout=self._fh, stderr=subprocess.STDOUT,
+                                     env=child_env(), start_new_session=True)
 
     def wait_url(self, timeout: float = 20.0) -> str | None:
         """The page URL once the viewer serves it (None if it died or took too long)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.url_file.is_file():
-                text = self.url_file.read_text(encoding="utf-8").strip()
-                if text:
-                    return text
-            if self.proc.poll() is not None:
-                return None
-            time.sleep(0.05)
-        return None
+        from services.up import wait_for_url
+
+        return wait_for_url(self.url_file, self.proc, timeout)
 
     def tail(self, n: int = 5) -> str:
         try:

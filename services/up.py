@@ -74,6 +74,37 @@ class _Child:
     code: int | None = None
 
 
+#: zenoh settings of the caller's environment kept from leaking into the embedded network
+_ZENOH_ENV = ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE", "AEMOT_ID",
+              "ZENOH_CONFIG")
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a service child: the caller's, without its zenoh settings."""
+    return {k: v for k, v in os.environ.items() if k not in _ZENOH_ENV}
+
+
+def viewer_args(camera: str, host: str, port: int, url_file: Path) -> list[str]:
+    """The viewer's own options on a run (``aemot up --viewer``, ``aemot demo``): the event
+    preview on, a free port if ``port`` is taken, its URL written to ``url_file``."""
+    return ["--camera", camera, "--host", host, "--port", str(port), "--port-fallback",
+            "--events", "--url-file", str(url_file)]
+
+
+def wait_for_url(url_file: Path, proc: subprocess.Popen, timeout_s: float) -> str | None:
+    """The viewer's page URL once it serves (None if it exited or took longer)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if url_file.is_file():
+            text = url_file.read_text(encoding="utf-8").strip()
+            if text:
+                return text
+        if proc.poll() is not None:
+            return None
+        time.sleep(0.05)
+    return None
+
+
 class Pipeline:
     """Spawn and supervise the services of one ``aemot up`` run."""
 
@@ -105,11 +136,7 @@ class Pipeline:
             cmd += ["--connect", self.hub, "--listen", "tcp/127.0.0.1:0"]
         else:
             cmd += ["--listen", self.hub]
-        env = dict(os.environ)
-        # keep zenoh settings of the caller's environment from leaking into the embedded net
-        for var in ("AEMOT_CONNECT", "AEMOT_LISTEN", "AEMOT_ZENOH_CONFIG", "AEMOT_MODE",
-                    "AEMOT_ID", "ZENOH_CONFIG"):
-            env.pop(var, None)
+        env = child_env()
         # the allocator settings of deploy/systemd/aemot.env (zenoh-notes §2.3): without them
         # glibc keeps returning and re-mapping ~130 KB batch buffers and RSS creeps up
         env.setdefault("MALLOC_MMAP_THRESHOLD_", "16777216")
@@ -192,9 +219,8 @@ class Pipeline:
         if cfg.time_unit != "auto":
             srcargs += ["--time-unit", cfg.time_unit]
         if cfg.viewer:
-            self._spawn("viewer", "viewer", [
-                "--camera", cfg.camera, "--host", cfg.viewer_host, "--port", str(cfg.viewer_port),
-                "--port-fallback", "--events", "--url-file", str(self.logs / "viewer.url")])
+            self._spawn("viewer", "viewer", viewer_args(cfg.camera, cfg.viewer_host,
+                                                        cfg.viewer_port, self.logs / "viewer.url"))
         self._spawn("source", "source", srcargs)
         if cfg.viewer:
             self._announce_viewer()
@@ -204,14 +230,10 @@ class Pipeline:
 
     def _announce_viewer(self, timeout_s: float = 20.0) -> None:
         """Log the viewer's URL once it serves (or that it did not start)."""
-        url_file = self.logs / "viewer.url"
-        deadline = time.monotonic() + timeout_s
-        ch = self.children["viewer"]
-        while time.monotonic() < deadline and ch.proc.poll() is None:
-            if url_file.exists() and url_file.read_text().strip():
-                log.info("viewer: %s", url_file.read_text().strip())
-                return
-            time.sleep(0.05)
+        url = wait_for_url(self.logs / "viewer.url", self.children["viewer"].proc, timeout_s)
+        if url is not None:
+            log.info("viewer: %s", url)
+            return
         log.warning("the viewer did not start within %.0f s (see %s); the run goes on "
                     "without it", timeout_s, self.logs / "viewer.log")
 
