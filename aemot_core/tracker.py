@@ -22,7 +22,6 @@ import numpy as np
 from aemot_core import kernel as K
 from aemot_core.config import AemotConfig
 from aemot_core.detector import N_SEED, make_detector_maps, seed_scratch
-from aemot_core.prefilter import FilterState, filter_events
 from aemot_core.errors import ConfigError, InputError
 from aemot_core.kernel import Count, Stop
 from aemot_core.outputs import (
@@ -30,6 +29,7 @@ from aemot_core.outputs import (
     copy_rows,
 )
 from aemot_core.params import pack_params
+from aemot_core.prefilter import FilterState, filter_events
 from aemot_core.tracks import SC, make_scalars, make_track_bank
 from aemot_core.validate import DropCounts, EventColumns, check_events
 
